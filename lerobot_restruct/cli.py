@@ -1,0 +1,40 @@
+"""``lerobot-restruct``: the project's own commands, next to ``lerobot-train`` and ``lerobot-eval``.
+
+Each subcommand lives in the module of its layer and exposes ``main(argv) -> int``;
+this file only dispatches, importing the module lazily so ``--help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("lerobot_restruct.demo", "run the main job end to end on the built-in default"),
+    "generate": ("lerobot_restruct.envs.generate", "write a LeRobotDataset of scripted demonstrations"),
+    "extract": ("lerobot_restruct.skeleton.extract", "extract a skeleton (PMM) from a dataset"),
+    "steer": ("lerobot_restruct.steering.cli", "steer a trained policy with a preference"),
+    "eval": ("lerobot_restruct.evaluate", "evaluate SR and SRP of a policy on a task"),
+    "benchmark": ("lerobot_restruct.benchmark", "compare restruct with LeRobot baselines"),
+}
+
+USAGE = "usage: lerobot-restruct COMMAND [options]   (lerobot-restruct COMMAND --help for each)\n\ncommands:\n" + "\n".join(
+    f"  {name:<10} {desc}" for name, (_, desc) in COMMANDS.items()
+)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(USAGE)
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"lerobot-restruct: unknown command {name!r}\n\n{USAGE}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    return int(module.main(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,161 @@
+"""The observation alphabet Sigma: clusters of normalised features, and 1-NN symbol assignment."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .pmm import SkeletonError
+
+NOISE_SYMBOL = "noise"
+
+
+def cluster_symbol(label: int) -> str:
+    """HDBSCAN label -> symbol name: ``-1`` is ``noise``, ``k`` is ``c{k}``."""
+    return NOISE_SYMBOL if label < 0 else f"c{label}"
+
+
+@dataclass
+class Alphabet:
+    """Clusters of normalised features, with the stored features used for 1-NN assignment.
+
+    Attributes:
+        symbols: symbol names, in a fixed order.
+        centroids: ``centroids[symbol]`` is the mean normalised feature of its members.
+        features: stored normalised features (rows), the 1-NN reference set.
+        feature_symbols: the symbol of each stored feature row.
+        mean, std: the feature normalisation, ``z = (x - mean) / std``, applied by ``normalize``.
+        parents: for a refined sub-cluster (``c3_1``), the cluster it was split from.
+    """
+
+    symbols: list[str]
+    centroids: dict[str, list[float]]
+    features: list[list[float]]
+    feature_symbols: list[str]
+    mean: list[float]
+    std: list[float]
+    parents: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self._cache: dict[frozenset[str] | None, tuple[np.ndarray, np.ndarray]] = {}
+        self._feats: np.ndarray | None = None
+
+    @property
+    def dim(self) -> int:
+        return len(self.mean)
+
+    def validate(self) -> Alphabet:
+        if len(set(self.symbols)) != len(self.symbols):
+            raise SkeletonError(f"duplicate symbols in alphabet {self.symbols}")
+        missing = [s for s in self.symbols if s not in self.centroids]
+        if missing:
+            raise SkeletonError(f"alphabet symbols {missing} have no centroid")
+        if len(self.features) != len(self.feature_symbols):
+            raise SkeletonError(
+                f"alphabet stores {len(self.features)} features but {len(self.feature_symbols)} feature symbols"
+            )
+        unknown = sorted(set(self.feature_symbols) - set(self.symbols))
+        if unknown:
+            raise SkeletonError(f"stored features carry unknown symbols {unknown}; alphabet is {self.symbols}")
+        if len(self.std) != len(self.mean):
+            raise SkeletonError(f"normalisation mean has {len(self.mean)} dims but std has {len(self.std)}")
+        for s, c in self.centroids.items():
+            if len(c) != self.dim:
+                raise SkeletonError(f"centroid of {s!r} has {len(c)} dims, expected {self.dim}")
+        return self
+
+    def normalize(self, x: np.ndarray) -> np.ndarray:
+        """Raw feature(s) -> normalised feature(s)."""
+        return (np.asarray(x, dtype=np.float32) - np.asarray(self.mean, np.float32)) / np.asarray(
+            self.std, np.float32
+        )
+
+    def _reference(self, allowed: frozenset[str] | None) -> tuple[np.ndarray, np.ndarray]:
+        """Stored features (and their symbol indices) restricted to ``allowed``; cached per set."""
+        ref = self._cache.get(allowed)
+        if ref is None:
+            if self._feats is None:
+                self._feats = np.asarray(self.features, dtype=np.float32).reshape(-1, self.dim)
+            sym_idx = np.asarray([self.symbols.index(s) for s in self.feature_symbols], dtype=np.int64)
+            if allowed is None:
+                mask = np.ones(len(sym_idx), dtype=bool)
+            else:
+                allowed_idx = [self.symbols.index(s) for s in allowed if s in self.symbols]
+                mask = np.isin(sym_idx, allowed_idx)
+            feats = self._feats[mask]
+            if len(feats) == 0:
+                # No stored feature of the allowed symbols (e.g. all pruned): fall back to centroids.
+                names = [s for s in self.symbols if allowed is None or s in allowed]
+                if not names:
+                    raise SkeletonError(f"no symbol of {sorted(allowed or [])} is in the alphabet {self.symbols}")
+                feats = np.asarray([self.centroids[s] for s in names], dtype=np.float32)
+                idx = np.asarray([self.symbols.index(s) for s in names], dtype=np.int64)
+            else:
+                idx = sym_idx[mask]
+            ref = (np.ascontiguousarray(feats), idx)
+            self._cache[allowed] = ref
+        return ref
+
+    def assign(self, z: np.ndarray, allowed: Iterable[str] | None = None) -> str:
+        """The symbol of the nearest stored feature to normalised feature ``z`` (1-NN).
+
+        Only stored features whose symbol is in ``allowed`` (the symbols valid in the
+        current PMM state) are considered, as in ENAP.
+        """
+        feats, idx = self._reference(None if allowed is None else frozenset(allowed))
+        d = feats - np.asarray(z, dtype=np.float32).reshape(1, -1)
+        return self.symbols[int(idx[int(np.einsum("ij,ij->i", d, d).argmin())])]
+
+    def assign_many(self, z: np.ndarray, allowed: Iterable[str] | None = None) -> list[str]:
+        """``assign`` for each row of ``z`` (same restriction for all rows)."""
+        feats, idx = self._reference(None if allowed is None else frozenset(allowed))
+        z = np.asarray(z, dtype=np.float32).reshape(-1, self.dim)
+        d2 = (z * z).sum(1, keepdims=True) - 2 * z @ feats.T + (feats * feats).sum(1)[None, :]
+        return [self.symbols[int(i)] for i in idx[d2.argmin(1)]]
+
+    def base_symbol(self, symbol: str) -> str:
+        """The unrefined cluster a (sub-)symbol descends from."""
+        while symbol in self.parents:
+            symbol = self.parents[symbol]
+        return symbol
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "symbols": list(self.symbols),
+            "centroids": {k: list(v) for k, v in self.centroids.items()},
+            "features": [list(f) for f in self.features],
+            "feature_symbols": list(self.feature_symbols),
+            "mean": list(self.mean),
+            "std": list(self.std),
+            "parents": dict(self.parents),
+        }
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Alphabet:
+        try:
+            return cls(
+                symbols=[str(s) for s in d["symbols"]],
+                centroids={str(k): [float(x) for x in v] for k, v in d["centroids"].items()},
+                features=[[float(x) for x in f] for f in d["features"]],
+                feature_symbols=[str(s) for s in d["feature_symbols"]],
+                mean=[float(x) for x in d["mean"]],
+                std=[float(x) for x in d["std"]],
+                parents={str(k): str(v) for k, v in d.get("parents", {}).items()},
+            ).validate()
+        except KeyError as e:
+            raise SkeletonError(f"alphabet JSON is missing the field {e.args[0]!r}") from None
+
+
+def centroids_of(features: np.ndarray, symbols: Sequence[str], names: Sequence[str]) -> dict[str, list[float]]:
+    """Mean feature of each symbol in ``names`` over the rows labelled with it."""
+    symbols_arr = np.asarray(symbols)
+    out: dict[str, list[float]] = {}
+    for name in names:
+        rows = features[symbols_arr == name]
+        if len(rows) == 0:
+            raise SkeletonError(f"symbol {name!r} has no member frames, so it has no centroid")
+        out[name] = rows.mean(0).astype(float).tolist()
+    return out

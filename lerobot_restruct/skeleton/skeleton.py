@@ -1,0 +1,110 @@
+"""``Skeleton``: everything the policy needs of the task structure, as one JSON-able bundle.
+
+It is what ``RestructConfig.skeleton`` stores in ``config.json``: the PMM (with its
+per-edge action lists), the alphabet used to assign symbols, the representative
+trajectories kept for replay, and the label table that grounds task labels to
+clusters. Steering returns a new ``Skeleton``; the old one is never mutated.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .alphabet import Alphabet
+from .pmm import PMM, PMM_SCHEMA_VERSION, SkeletonError, Trajectory, _check_version, _load
+
+
+@dataclass
+class Skeleton:
+    """The task-structure bundle.
+
+    Attributes:
+        pmm: the (possibly steered) PMM; its edges carry the action lists.
+        alphabet: clusters, centroids and 1-NN reference features.
+        trajectories: representative trajectories (cluster sequence, PMM path, actions, frames).
+        label_table: for each symbol, the fraction of its member frames on which each
+            task label holds (from the dataset's per-frame labels); empty if the
+            dataset has no labels.
+        feature_keys: the observation keys concatenated (in order) into the alphabet feature,
+            e.g. ``["observation.state", "observation.environment_state"]``.
+        meta: free-form provenance (dataset, seed, extraction settings, steering history).
+    """
+
+    pmm: PMM
+    alphabet: Alphabet
+    trajectories: list[Trajectory]
+    label_table: dict[str, dict[str, float]] = field(default_factory=dict)
+    feature_keys: list[str] = field(default_factory=list)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def validate(self) -> Skeleton:
+        self.pmm.validate()
+        self.alphabet.validate()
+        missing = sorted(set(self.pmm.alphabet) - set(self.alphabet.symbols))
+        if missing:
+            raise SkeletonError(f"PMM symbols {missing} are not in the alphabet {self.alphabet.symbols}")
+        for traj in self.trajectories:
+            traj.validate(self.pmm)
+        return self
+
+    def copy(self) -> Skeleton:
+        return copy.deepcopy(self)
+
+    @property
+    def action_dim(self) -> int:
+        for _, item in self.pmm.iter_action_items():
+            return len(item.action)
+        for traj in self.trajectories:
+            if traj.actions:
+                return len(traj.actions[0])
+        raise SkeletonError("the skeleton holds no action, so its action dimension is unknown")
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "schema_version": PMM_SCHEMA_VERSION,
+            "pmm": self.pmm.to_json(),
+            "alphabet": self.alphabet.to_json(),
+            "trajectories": [t.to_json() for t in self.trajectories],
+            "label_table": {k: dict(v) for k, v in self.label_table.items()},
+            "feature_keys": list(self.feature_keys),
+            "meta": copy.deepcopy(self.meta),
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any] | str) -> Skeleton:
+        data = _load(data, "skeleton")
+        _check_version(data, "skeleton")
+        try:
+            sk = cls(
+                pmm=PMM.from_json(data["pmm"]),
+                alphabet=Alphabet.from_json(data["alphabet"]),
+                trajectories=[Trajectory.from_json(t) for t in data.get("trajectories", [])],
+                label_table={str(k): {str(a): float(b) for a, b in v.items()} for k, v in
+                             data.get("label_table", {}).items()},
+                feature_keys=[str(k) for k in data.get("feature_keys", [])],
+                meta=dict(data.get("meta", {})),
+            )
+        except KeyError as e:
+            raise SkeletonError(f"skeleton JSON is missing the field {e.args[0]!r}") from None
+        except (TypeError, AttributeError) as e:
+            raise SkeletonError(f"skeleton JSON has a malformed value: {e}") from None
+        return sk.validate()
+
+    def save(self, path: str | Path) -> Path:
+        """Write the JSON form atomically (a temporary file, then a rename)."""
+        path = Path(path)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(json.dumps(self.to_json()))
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> Skeleton:
+        path = Path(path)
+        if not path.is_file():
+            raise SkeletonError(f"skeleton file {path} does not exist")
+        return cls.from_json(path.read_text())
