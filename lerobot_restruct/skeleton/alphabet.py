@@ -29,6 +29,9 @@ class Alphabet:
         feature_symbols: the symbol of each stored feature row.
         mean, std: the feature normalisation, ``z = (x - mean) / std``, applied by ``normalize``.
         parents: for a refined sub-cluster (``c3_1``), the cluster it was split from.
+        feature_labels: the task labels that held on each stored feature's frame (for
+            grounding and label-based refinement without the dataset); ``None`` if unknown.
+        feature_frames: ``(episode, frame)`` of each stored feature, ``None`` if unknown.
     """
 
     symbols: list[str]
@@ -38,6 +41,8 @@ class Alphabet:
     mean: list[float]
     std: list[float]
     parents: dict[str, str] = field(default_factory=dict)
+    feature_labels: list[list[str]] | None = None
+    feature_frames: list[tuple[int, int]] | None = None
 
     def __post_init__(self) -> None:
         self._cache: dict[frozenset[str] | None, tuple[np.ndarray, np.ndarray]] = {}
@@ -60,6 +65,9 @@ class Alphabet:
         unknown = sorted(set(self.feature_symbols) - set(self.symbols))
         if unknown:
             raise SkeletonError(f"stored features carry unknown symbols {unknown}; alphabet is {self.symbols}")
+        for name, extra in (("feature_labels", self.feature_labels), ("feature_frames", self.feature_frames)):
+            if extra is not None and len(extra) != len(self.features):
+                raise SkeletonError(f"alphabet stores {len(self.features)} features but {len(extra)} {name}")
         if len(self.std) != len(self.mean):
             raise SkeletonError(f"normalisation mean has {len(self.mean)} dims but std has {len(self.std)}")
         for s, c in self.centroids.items():
@@ -131,6 +139,8 @@ class Alphabet:
             "mean": list(self.mean),
             "std": list(self.std),
             "parents": dict(self.parents),
+            "feature_labels": None if self.feature_labels is None else [list(x) for x in self.feature_labels],
+            "feature_frames": None if self.feature_frames is None else [list(x) for x in self.feature_frames],
         }
 
     @classmethod
@@ -144,6 +154,12 @@ class Alphabet:
                 mean=[float(x) for x in d["mean"]],
                 std=[float(x) for x in d["std"]],
                 parents={str(k): str(v) for k, v in d.get("parents", {}).items()},
+                feature_labels=None
+                if d.get("feature_labels") is None
+                else [[str(x) for x in row] for row in d["feature_labels"]],
+                feature_frames=None
+                if d.get("feature_frames") is None
+                else [(int(e), int(f)) for e, f in d["feature_frames"]],
             ).validate()
         except KeyError as e:
             raise SkeletonError(f"alphabet JSON is missing the field {e.args[0]!r}") from None

@@ -279,7 +279,8 @@ class Trajectory:
     ``states[t]`` is the PMM state before step ``t`` and ``states[t+1]`` the state
     after reading ``symbols[t]``; so ``len(states) == len(symbols) + 1`` and
     ``states[0]`` is the initial state. ``actions[t]`` was taken at
-    ``frames[t]`` of ``episode``; ``features[t]`` is that frame's alphabet feature.
+    ``frames[t]`` of ``episode``; ``features[t]`` is that frame's alphabet feature and
+    ``labels[t]`` the task labels that held there (ground truth from the dataset).
     """
 
     episode: int
@@ -288,6 +289,7 @@ class Trajectory:
     actions: list[list[float]]
     frames: list[int]
     features: list[list[float]] | None = None
+    labels: list[list[str]] | None = None
 
     def __len__(self) -> int:
         return len(self.symbols)
@@ -303,6 +305,8 @@ class Trajectory:
             )
         if self.features is not None and len(self.features) != n:
             raise SkeletonError(f"{where}: {n} symbols but {len(self.features)} features")
+        if self.labels is not None and len(self.labels) != n:
+            raise SkeletonError(f"{where}: {n} symbols but {len(self.labels)} label sets")
         if pmm is not None:
             symbols, states = set(pmm.alphabet), set(pmm.states)
             for t, sym in enumerate(self.symbols):
@@ -327,6 +331,8 @@ class Trajectory:
         }
         if self.features is not None:
             d["features"] = [list(f) for f in self.features]
+        if self.labels is not None:
+            d["labels"] = [list(x) for x in self.labels]
         return d
 
     @classmethod
@@ -339,6 +345,7 @@ class Trajectory:
                 actions=[[float(x) for x in a] for a in d["actions"]],
                 frames=[int(f) for f in d["frames"]],
                 features=None if d.get("features") is None else [[float(x) for x in f] for f in d["features"]],
+                labels=None if d.get("labels") is None else [[str(x) for x in s] for s in d["labels"]],
             ).validate()
         except KeyError as e:
             raise SkeletonError(f"trajectory JSON is missing the field {e.args[0]!r}") from None
