@@ -21,8 +21,9 @@ def test_lerobot_discovers_restruct_plugin() -> None:
 
 
 def test_importing_the_package_registers_the_policy_type() -> None:
-    import lerobot_restruct
     from lerobot.configs import PreTrainedConfig
+
+    import lerobot_restruct
 
     assert PreTrainedConfig.get_choice_class("restruct") is lerobot_restruct.RestructConfig
     assert lerobot_restruct.RestructConfig().type == "restruct"
