@@ -18,8 +18,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "benchmark": ("lerobot_restruct.benchmark", "compare restruct with LeRobot baselines"),
 }
 
-USAGE = "usage: lerobot-restruct COMMAND [options]   (lerobot-restruct COMMAND --help for each)\n\ncommands:\n" + "\n".join(
-    f"  {name:<10} {desc}" for name, (_, desc) in COMMANDS.items()
+USAGE = (
+    "usage: lerobot-restruct COMMAND [options]   (lerobot-restruct COMMAND --help for each)\n\ncommands:\n"
+    + "\n".join(f"  {name:<10} {desc}" for name, (_, desc) in COMMANDS.items())
 )
 
 
