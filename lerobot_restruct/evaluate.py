@@ -1,0 +1,312 @@
+"""``lerobot-restruct eval``: success rate (SR) and success under the preference (SRP).
+
+SR counts episodes the task's own success test accepts, whatever the preference.
+SRP counts those that also satisfy the preference, judged on the simulator's
+ground-truth task labels (``info["labels"]``), never on the policy's clusters.
+For ``skill_chain`` orders it also reports the paper's k/5 metric: the fraction
+of episodes that complete the first k skills of the order, in that order.
+
+Any LeRobot policy checkpoint works (restruct, act, diffusion, ...): the policy
+class and its processors are loaded by LeRobot's own factory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+EPILOG = """examples:
+  lerobot-restruct eval --policy.path=outputs/train/stack/checkpoints/last/pretrained_model \\
+      --task=stack_cube --episodes=50 --seeds=0,1,2 --output=base.json
+  lerobot-restruct eval --policy.path=outputs/steered/red_on_top --task=stack_cube \\
+      --preference=phi1 --episodes=50 --seeds=0,1,2 --output=phi1.json
+  lerobot-restruct eval --policy.path=P --task=stack_cube --preference="F(red_on_green)"
+"""
+
+
+@dataclass
+class EpisodeRecord:
+    """The outcome of one rollout."""
+
+    seed: int
+    episode: int
+    success: bool
+    satisfied: bool
+    length: int
+    skills_in_order: int | None = None
+
+
+@dataclass
+class EvalResult:
+    """SR / SRP over seeds, with the counts behind them."""
+
+    task: str
+    policy: str
+    preference: str | None
+    formula: str | None
+    seeds: list[int]
+    episodes_per_seed: int
+    sr: float
+    srp: float
+    sr_per_seed: list[float]
+    srp_per_seed: list[float]
+    successes: int
+    satisfied_successes: int
+    episodes: int
+    k_of_5: dict[str, float] | None = None
+    mean_length_success: float | None = None
+    wall_s: float = 0.0
+    records: list[EpisodeRecord] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def summary(self) -> str:
+        line = (
+            f"{self.task} [{self.preference or 'base'}] SR {100 * self.sr:.1f}% ({self.successes}/{self.episodes})"
+        )
+        if self.formula is not None:
+            line += f"  SRP {100 * self.srp:.1f}% ({self.satisfied_successes}/{self.episodes})"
+        if self.k_of_5:
+            line += "  " + " ".join(f"{k}: {100 * v:.1f}%" for k, v in self.k_of_5.items())
+        return line + f"  seeds={self.seeds} x {self.episodes_per_seed} episodes"
+
+
+class EvalError(ValueError):
+    """A bad evaluation request (unknown task or preference, unloadable policy)."""
+
+
+def load_policy(path: str, device: str = "cpu") -> tuple[Any, Any, Any]:
+    """Load any LeRobot policy checkpoint with its pre/post processors, as lerobot-eval does."""
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
+    cfg = PreTrainedConfig.from_pretrained(path)
+    cfg.device = device
+    policy_cls = get_policy_class(cfg.type)
+    policy = policy_cls.from_pretrained(path, config=cfg)
+    policy.eval()
+    pre, post = make_pre_post_processors(
+        cfg, pretrained_path=path, preprocessor_overrides={"device_processor": {"device": device}}
+    )
+    return policy, pre, post
+
+
+def resolve_preference(task: Any, preference: str | None) -> tuple[str | None, str | None, list[str] | None]:
+    """``(name, formula over labels, skill order)`` for a preference name, a formula, or none."""
+    if preference in (None, "", "none", "base"):
+        return None, None, None
+    prefs = getattr(task, "preferences", {}) or {}
+    if preference in prefs:
+        pref = prefs[preference]
+        return preference, pref.formula, getattr(pref, "order", None)
+    from lerobot_restruct.logic import parse
+
+    try:
+        parse(preference, alphabet=task.labels)
+    except ValueError as e:
+        raise EvalError(
+            f"preference {preference!r} is neither a named preference of {task.name} "
+            f"({sorted(prefs)}) nor a valid LTLf formula over its labels: {e}"
+        ) from None
+    return preference, preference, None
+
+
+def rollout(
+    policy: Any,
+    pre: Any,
+    post: Any,
+    task_name: str,
+    seeds: Sequence[int],
+    episodes_per_seed: int,
+    formula: str | None = None,
+    order: Sequence[str] | None = None,
+    batch_size: int = 8,
+    pixels: bool | None = None,
+    progress: bool = True,
+) -> list[EpisodeRecord]:
+    """Run ``episodes_per_seed`` episodes for each seed, ``batch_size`` envs at a time."""
+    import torch
+    from lerobot.envs.utils import preprocess_observation
+    from tqdm import tqdm
+
+    from lerobot_restruct.envs import get_task, make_env
+    from lerobot_restruct.envs.preferences import satisfies
+
+    task = get_task(task_name)
+    if pixels is None:
+        pixels = any(k.startswith("observation.image") for k in (policy.config.input_features or {}))
+    jobs = [(s, i) for s in seeds for i in range(episodes_per_seed)]
+    envs = [make_env(task_name, pixels=pixels) for _ in range(min(batch_size, len(jobs)))]
+    records: list[EpisodeRecord] = []
+    bar = tqdm(total=len(jobs), desc=f"eval {task_name}", disable=not progress, leave=False)
+    try:
+        for start in range(0, len(jobs), len(envs)):
+            chunk = jobs[start : start + len(envs)]
+            obs = [envs[j].reset(seed=seed * 100_003 + ep)[0] for j, (seed, ep) in enumerate(chunk)]
+            infos: list[dict] = [{} for _ in chunk]
+            traces: list[list[frozenset[str]]] = [[] for _ in chunk]
+            success = [False] * len(chunk)
+            done = [False] * len(chunk)
+            length = [0] * len(chunk)
+            policy.reset()
+            max_steps = task.max_episode_steps
+            for _ in range(max_steps):
+                if all(done):
+                    break
+                batch_obs = {k: np.stack([o[k] for o in obs]) for k in obs[0]}
+                batch = preprocess_observation(batch_obs)
+                batch["task"] = [task.description] * len(chunk)
+                batch = pre(batch)
+                with torch.inference_mode():
+                    action = policy.select_action(batch)
+                action = post(action).to("cpu").numpy()
+                for j in range(len(chunk)):
+                    if done[j]:
+                        continue
+                    o, _, terminated, truncated, info = envs[j].step(action[j])
+                    obs[j], infos[j] = o, info
+                    traces[j].append(frozenset(info.get("labels", ())))
+                    length[j] += 1
+                    success[j] = success[j] or bool(info.get("is_success", False))
+                    done[j] = bool(terminated or truncated)
+            for j, (seed, ep) in enumerate(chunk):
+                ok = formula is None or (bool(traces[j]) and satisfies(formula, traces[j]))
+                k = None
+                if order is not None:
+                    from lerobot_restruct.envs.preferences import skill_chain_progress
+
+                    k = skill_chain_progress(order, traces[j])
+                records.append(EpisodeRecord(seed, ep, success[j], ok, length[j], k))
+            bar.update(len(chunk))
+    finally:
+        bar.close()
+        for env in envs:
+            env.close()
+    return records
+
+
+def summarize(
+    records: list[EpisodeRecord],
+    task: str,
+    policy: str,
+    preference: str | None,
+    formula: str | None,
+    seeds: Sequence[int],
+    episodes_per_seed: int,
+    order: Sequence[str] | None = None,
+    wall_s: float = 0.0,
+) -> EvalResult:
+    """Aggregate episode records into SR / SRP (means over seeds) and k/5."""
+    sr_seed, srp_seed = [], []
+    for s in seeds:
+        rs = [r for r in records if r.seed == s]
+        sr_seed.append(sum(r.success for r in rs) / max(1, len(rs)))
+        srp_seed.append(sum(r.success and r.satisfied for r in rs) / max(1, len(rs)))
+    k_of_5 = None
+    if order is not None:
+        n = len(order)
+        k_of_5 = {
+            f"{k}/{n}": sum((r.skills_in_order or 0) >= k for r in records) / max(1, len(records))
+            for k in range(1, n + 1)
+        }
+    lengths = [r.length for r in records if r.success]
+    return EvalResult(
+        task=task,
+        policy=policy,
+        preference=preference,
+        formula=formula,
+        seeds=list(seeds),
+        episodes_per_seed=episodes_per_seed,
+        sr=statistics.fmean(sr_seed) if sr_seed else 0.0,
+        srp=statistics.fmean(srp_seed) if srp_seed else 0.0,
+        sr_per_seed=sr_seed,
+        srp_per_seed=srp_seed,
+        successes=sum(r.success for r in records),
+        satisfied_successes=sum(r.success and r.satisfied for r in records),
+        episodes=len(records),
+        k_of_5=k_of_5,
+        mean_length_success=statistics.fmean(lengths) if lengths else None,
+        wall_s=wall_s,
+        records=records,
+    )
+
+
+def evaluate(
+    policy_path: str,
+    task: str,
+    preference: str | None = None,
+    episodes: int = 50,
+    seeds: Sequence[int] = (0, 1, 2),
+    batch_size: int = 8,
+    device: str = "cpu",
+    progress: bool = True,
+    policy: Any = None,
+) -> EvalResult:
+    """Evaluate a checkpoint (or an already loaded ``(policy, pre, post)`` triple) on ``task``."""
+    from lerobot_restruct.envs import get_task
+
+    try:
+        spec = get_task(task)
+    except (KeyError, ValueError) as e:
+        raise EvalError(str(e)) from None
+    name, formula, order = resolve_preference(spec, preference)
+    policy, pre, post = policy if policy is not None else load_policy(policy_path, device)
+    t0 = time.perf_counter()
+    records = rollout(policy, pre, post, task, list(seeds), episodes, formula, order, batch_size, progress=progress)
+    return summarize(records, task, str(policy_path), name, formula, seeds, episodes, order, time.perf_counter() - t0)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="lerobot-restruct eval",
+        description="Evaluate SR and SRP of a LeRobot policy checkpoint on a task of the suite.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint folder or hub id")
+    p.add_argument("--task", required=True, help="task name, e.g. stack_cube")
+    p.add_argument("--preference", default=None, help="a named preference (phi1), or an LTLf formula over labels")
+    p.add_argument("--episodes", type=int, default=50, help="episodes per seed (default 50)")
+    p.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default 0,1,2)")
+    p.add_argument("--batch_size", type=int, default=8, help="environments run side by side")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--output", default=None, help="write the result as JSON here")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        seeds = [int(s) for s in str(args.seeds).split(",") if s.strip()]
+    except ValueError:
+        print(f"lerobot-restruct eval: --seeds must be comma-separated integers, got {args.seeds!r}", file=sys.stderr)
+        return 2
+    try:
+        result = evaluate(args.policy_path, args.task, args.preference, args.episodes, seeds, args.batch_size,
+                          args.device)
+    except EvalError as e:
+        print(f"lerobot-restruct eval: {e}", file=sys.stderr)
+        return 2
+    print(result.summary())
+    if args.output:
+        out = Path(args.output)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result.to_json(), indent=2))
+        print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
