@@ -1,0 +1,540 @@
+"""Trajectory replay through the product skeleton (section 3.2 of the paper), and its variants.
+
+``replay(skeleton, dfa, mode="strict")`` is the paper's action-prior bridge: each
+representative trajectory is run from ``(q0, s0)`` through ``M x A`` along its own
+recorded PMM state path. It is rejected at the first missing transition (the
+preference became unsatisfiable there, or the skeleton lacks the step) or if it ends
+outside the accepting set; accepted trajectories write their actions into the edges
+they traverse. Untraversed edges and the states left unreachable are pruned and
+edge probabilities are recomputed from the replay's traversal counts.
+
+``mode="compositional"`` (issue 6, not in the paper) serves preferences that no single
+demonstration satisfies, e.g. a skill order no demo performs back to back. It reuses
+demonstrated *segments* across product states:
+
+* Every trajectory is replayed from every product state its start can occupy: for
+  every step ``t0`` and every DFA state ``s`` such that ``(states[t0], s)`` is reachable,
+  the trajectory's suffix is run from ``(states[t0], s)``. Because the PMM and the DFA are
+  both Markov in ``(q, s)`` and the frozen controller conditions only on the active edge,
+  stitching at every step gives exactly the product of the DFA with the *demonstrated
+  sub-PMM* (the PMM edges that some trajectory step traverses): a product edge
+  ``((q, s), sigma, (q', s'))`` is usable iff some step ``q --sigma--> q'`` was demonstrated.
+  So the segments are computed as a graph fixpoint instead of ``O(T^2 |S|)`` replays:
+  forward reachability from ``(q0, s0)`` over the demonstrated product edges,
+  intersected with backward reachability from the targets.
+* The targets are the accepting product states whose PMM state is one where a
+  demonstration *ended* (``(q_end, s)``, ``s in F``): reaching ``Q x F`` in the middle of a
+  task is not enough, the stitched plan must also finish the task as a demo did. This
+  is stricter than ``Q x F`` and makes every strict replay's edges a subset of the
+  compositional ones (an accepted trajectory ends in such a state).
+* Every surviving state is reachable from the initial state and can reach a target
+  along surviving edges, each of which carries demonstrated actions: the result never
+  steers the controller into a state without a demonstrated way to acceptance.
+* The kept trajectories are the maximal *segments* of the representative trajectories
+  whose product path stays on surviving edges (one per trajectory, start step and
+  starting DFA state, runs that merge into the same product state are cut at the merge).
+  They rebuild the action lists (each kept edge gets every demonstrated action of its
+  PMM edge) and the traversal counts. Segments need not start at the initial state,
+  which ``meta["steering"][-1]["trajectories"] == "segments"`` records.
+
+``product_without_replay`` is the paper's "w/o Replay" ablation: the product alone,
+keeping the base action lists (including the actions of preference-violating demos).
+
+All functions are pure: the input skeleton is never mutated; outputs share no mutable
+data with it.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from ..logic.dfa import DFA
+from .alphabet import Alphabet
+from .errors import SteeringError
+from .pmm import PMM, Edge, SkeletonError, Trajectory, fill_action_lists
+from .product import product, product_accepting, product_graph, product_state_name, split_product_state
+from .skeleton import Skeleton
+
+ReplayMode = Literal["strict", "compositional"]
+REPLAY_MODES: tuple[str, ...] = ("strict", "compositional")
+MAX_LISTED_REJECTIONS = 12  # longer lists make SteeringError messages unreadable
+
+ProductNode = tuple[str, int]
+ProductKey = tuple[ProductNode, str, ProductNode]
+
+
+@dataclass
+class Rejection:
+    """Why one representative trajectory was rejected by the product.
+
+    Attributes:
+        episode: the trajectory's episode.
+        step: the step at which it was rejected (``len(trajectory)`` when it ended outside
+            the accepting set).
+        state: the product state it was in at that step.
+        symbol: the symbol it read at that step; ``None`` when it ended.
+        kind: ``"dead"`` (the preference became unsatisfiable on this step: the DFA would
+            enter a dead state), ``"no_edge"`` (the skeleton has no such PMM edge),
+            ``"bad_start"`` (the trajectory does not start in the PMM's initial state) or
+            ``"not_accepting"`` (it ended outside the accepting set).
+        reason: the same, as a sentence.
+    """
+
+    episode: int
+    step: int
+    state: str
+    symbol: str | None
+    kind: str
+    reason: str
+
+    def __str__(self) -> str:
+        on = "" if self.symbol is None else f" on {self.symbol}"
+        return f"episode {self.episode}: step {self.step}, state {self.state}{on}: {self.reason}"
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "episode": self.episode,
+            "step": self.step,
+            "state": self.state,
+            "symbol": self.symbol,
+            "kind": self.kind,
+            "reason": self.reason,
+        }
+
+
+@dataclass
+class ReplayResult:
+    """The outcome of steering a skeleton by a DFA.
+
+    Attributes:
+        skeleton: the new, steered skeleton (pruned product PMM, accepted trajectories or
+            segments with product-state paths, alphabet / label table / feature keys copied,
+            ``meta["steering"]`` extended by a record of this steering).
+        accepted: episodes whose steps went into the steered action lists (strict: the
+            accepted trajectories; compositional: the trajectories contributing a segment).
+        rejected: the whole-trajectory rejections (in every mode, for diagnosis).
+        pruned_edges: product edges ``(source, symbol, target)`` removed by replay.
+        dfa_states: number of DFA states.
+        product_states: number of reachable, live product states before pruning.
+        product_edges: number of product edges before pruning.
+        mode: ``"strict"``, ``"compositional"`` or ``"without_replay"``.
+        segments: number of trajectories stored in the steered skeleton.
+    """
+
+    skeleton: Skeleton
+    accepted: list[int]
+    rejected: list[Rejection]
+    pruned_edges: list[tuple[str, str, str]]
+    dfa_states: int
+    product_states: int
+    product_edges: int = 0
+    mode: str = "strict"
+    segments: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def summary(self) -> str:
+        """One line for logs and CLIs."""
+        pmm = self.skeleton.pmm
+        return (
+            f"{self.mode} replay: {len(self.accepted)} accepted, {len(self.rejected)} rejected; "
+            f"product {self.product_states} states / {self.product_edges} edges -> "
+            f"{len(pmm.states)} states / {len(pmm.edges)} edges ({len(self.pruned_edges)} edges pruned); "
+            f"DFA {self.dfa_states} states"
+        )
+
+
+# -- running one trajectory ------------------------------------------------------
+
+
+def _run(
+    traj: Trajectory,
+    pmm_initial: str,
+    base_keys: set[tuple[str, str, str]],
+    dfa: DFA,
+    letter: dict[str, int],
+    live: frozenset[int],
+    accepting: set[ProductNode] | None,
+) -> tuple[list[int], Rejection | None]:
+    """Run ``traj`` from ``(q0, s0)``: its DFA-state path (as far as it got) and the rejection, if any.
+
+    ``accepting`` is the set of accepting product nodes; ``None`` skips the final check
+    (used by the w/o-replay ablation, which keeps prefixes).
+    """
+    s = dfa.initial
+    path = [s]
+    states, symbols = traj.states, traj.symbols
+    if states[0] != pmm_initial:
+        return path, Rejection(
+            traj.episode, 0, product_state_name(states[0], s), symbols[0] if symbols else None, "bad_start",
+            f"the trajectory starts in PMM state {states[0]!r}, not the initial state {pmm_initial!r}",
+        )
+    if s not in live:
+        return path, Rejection(
+            traj.episode, 0, product_state_name(states[0], s), symbols[0] if symbols else None, "dead",
+            "the preference is unsatisfiable: the DFA's initial state is dead",
+        )
+    trans = dfa.transitions
+    for t, sym in enumerate(symbols):
+        q, q2 = states[t], states[t + 1]
+        try:
+            s2 = trans[s][letter[sym]]
+        except KeyError:
+            raise SkeletonError(
+                f"trajectory of episode {traj.episode}, step {t}: symbol {sym!r} is not in the DFA's alphabet "
+                f"{list(dfa.alphabet)}; compile the preference over the skeleton's alphabet"
+            ) from None
+        if (q, sym, q2) not in base_keys:
+            return path, Rejection(
+                traj.episode, t, product_state_name(q, s), sym, "no_edge",
+                f"the skeleton has no edge {q!r} --{sym}--> {q2!r} for this recorded step",
+            )
+        if s2 not in live:
+            return path, Rejection(
+                traj.episode, t, product_state_name(q, s), sym, "dead",
+                f"reading {sym} makes the preference unsatisfiable (DFA state s{s2} is dead)",
+            )
+        s = s2
+        path.append(s)
+    if accepting is not None and (states[-1], s) not in accepting:
+        return path, Rejection(
+            traj.episode, len(symbols), product_state_name(states[-1], s), None, "not_accepting",
+            f"the trajectory ends in a non-accepting product state (DFA state s{s} is not accepting)",
+        )
+    return path, None
+
+
+def _relabel(traj: Trajectory, dfa_path: list[int], t0: int = 0, t1: int | None = None) -> Trajectory:
+    """A copy of steps ``t0..t1`` of ``traj`` whose states are the product states ``(states[t], dfa_path[t - t0])``."""
+    t1 = len(traj.symbols) if t1 is None else t1
+    return Trajectory(
+        episode=traj.episode,
+        symbols=traj.symbols[t0:t1],
+        states=[product_state_name(q, s) for q, s in zip(traj.states[t0 : t1 + 1], dfa_path, strict=True)],
+        actions=[list(a) for a in traj.actions[t0:t1]],
+        frames=traj.frames[t0:t1],
+        features=None if traj.features is None else [list(f) for f in traj.features[t0:t1]],
+        labels=None if traj.labels is None else [list(x) for x in traj.labels[t0:t1]],
+    )
+
+
+# -- assembling the steered skeleton ---------------------------------------------
+
+
+def _copy_alphabet(a: Alphabet) -> Alphabet:
+    # Explicit copies instead of copy.deepcopy: several times faster on thousands of stored rows.
+    return Alphabet(
+        symbols=list(a.symbols),
+        centroids={k: list(v) for k, v in a.centroids.items()},
+        features=[list(f) for f in a.features],
+        feature_symbols=list(a.feature_symbols),
+        mean=list(a.mean),
+        std=list(a.std),
+        parents=dict(a.parents),
+        feature_labels=None if a.feature_labels is None else [list(x) for x in a.feature_labels],
+        feature_frames=None if a.feature_frames is None else [tuple(x) for x in a.feature_frames],  # type: ignore[misc]
+    )
+
+
+def _steered_pmm(
+    base: PMM,
+    dfa: DFA,
+    order: list[ProductNode],
+    kept: list[tuple[str, str, str]],
+    counts: Counter[tuple[str, str, str]],
+) -> PMM:
+    """The PMM of the kept product edges (in product order), probabilities from ``counts``, states from ``order``."""
+    totals: Counter[tuple[str, str]] = Counter()
+    for key in kept:
+        totals[(key[0], key[1])] += counts[key]
+    edges = [Edge(s, a, t, counts[(s, a, t)] / totals[(s, a)], []) for s, a, t in kept]
+    initial = product_state_name(*order[0])
+    used = {initial} | {e.target for e in edges} | {e.source for e in edges}
+    nodes = [n for n in order if product_state_name(*n) in used]
+    names = [product_state_name(*n) for n in nodes]
+    return PMM(names, list(base.alphabet), initial, edges, product_accepting(base, dfa, nodes))
+
+
+def _steered_skeleton(
+    skeleton: Skeleton, pmm: PMM, trajectories: list[Trajectory], record: dict[str, Any]
+) -> Skeleton:
+    meta = copy.deepcopy(skeleton.meta)
+    history = meta.get("steering")
+    history = list(history) if isinstance(history, list) else ([] if history is None else [history])
+    history.append(record)
+    meta["steering"] = history
+    return Skeleton(
+        pmm=pmm,
+        alphabet=_copy_alphabet(skeleton.alphabet),
+        trajectories=trajectories,
+        label_table={k: dict(v) for k, v in skeleton.label_table.items()},
+        feature_keys=list(skeleton.feature_keys),
+        meta=meta,
+    )
+
+
+def _record(dfa: DFA, mode: str, result_pmm: PMM, n_prod: int, n_edges: int, accepted: list[int],
+            rejected: list[Rejection], pruned: int, trajectories: str) -> dict[str, Any]:
+    return {
+        "formula": dfa.formula,
+        "mode": mode,
+        "dfa_states": dfa.num_states,
+        "product_states": n_prod,
+        "product_edges": n_edges,
+        "states": len(result_pmm.states),
+        "edges": len(result_pmm.edges),
+        "pruned_edges": pruned,
+        "accepted": list(accepted),
+        "rejected": [r.to_json() for r in rejected],
+        "trajectories": trajectories,
+    }
+
+
+def _no_success_message(dfa: DFA, rejected: list[Rejection], n: int, mode: str) -> str:
+    what = dfa.formula if dfa.formula else f"the DFA ({dfa.num_states} states)"
+    head = (
+        f"no representative trajectory satisfies the preference {what}: all {n} were rejected"
+        if mode == "strict"
+        else f"no stitching of demonstrated segments satisfies the preference {what}, "
+        f"and no single trajectory does either ({n} rejected)"
+    )
+    listed = "; ".join(str(r) for r in rejected[:MAX_LISTED_REJECTIONS])
+    more = f"; ... and {len(rejected) - MAX_LISTED_REJECTIONS} more" if len(rejected) > MAX_LISTED_REJECTIONS else ""
+    hint = (
+        "try mode='compositional' (reuses demonstrated segments), a weaker preference, or refining the alphabet"
+        if mode == "strict"
+        else "the demonstrations never perform the steps the preference needs; weaken it or refine the alphabet"
+    )
+    if n == 0:
+        return f"the skeleton has no representative trajectory to replay, so no preference can be grounded; {hint}"
+    return f"{head}. Rejected at: {listed}{more}. {hint}"
+
+
+# -- public API --------------------------------------------------------------------
+
+
+def replay(skeleton: Skeleton, dfa: DFA, mode: ReplayMode = "strict") -> ReplayResult:
+    """Steer ``skeleton`` by ``dfa``: product, trajectory replay, pruning (section 3.2).
+
+    Args:
+        skeleton: the base (or an already steered) skeleton; not modified.
+        dfa: the preference automaton; its alphabet must contain every PMM symbol.
+        mode: ``"strict"`` (the paper's replay, default) or ``"compositional"`` (stitches
+            demonstrated segments across product states; see the module docstring).
+
+    Returns:
+        A ``ReplayResult`` whose ``skeleton`` is the steered skeleton.
+
+    Raises:
+        SteeringError: no trajectory is accepted (strict), or no stitching reaches acceptance
+            (compositional); the message lists where the trajectories were rejected.
+        SkeletonError: the DFA cannot read the skeleton's symbols, or the skeleton is malformed.
+        ValueError: ``mode`` is not one of the modes.
+    """
+    if mode not in REPLAY_MODES:
+        raise ValueError(f"replay mode {mode!r} is not one of {list(REPLAY_MODES)}")
+    pmm = skeleton.pmm
+    live = dfa.live_states()
+    order, pedges = product_graph(pmm, dfa, live)
+    letter = {a: i for i, a in enumerate(dfa.alphabet)}
+    base_keys = {e.key for e in pmm.edges}
+    accepting = {n for n in order if n[1] in dfa.accepting and (pmm.accepting is None or n[0] in pmm.accepting)}
+
+    runs: list[tuple[Trajectory, list[int]]] = []
+    rejected: list[Rejection] = []
+    for traj in skeleton.trajectories:
+        path, why = _run(traj, pmm.initial, base_keys, dfa, letter, live, accepting)
+        if why is None:
+            runs.append((traj, path))
+        else:
+            rejected.append(why)
+
+    if mode == "strict":
+        return _strict(skeleton, dfa, order, pedges, runs, rejected)
+    return _compositional(skeleton, dfa, live, letter, rejected, len(order), len(pedges))
+
+
+def _strict(
+    skeleton: Skeleton,
+    dfa: DFA,
+    order: list[ProductNode],
+    pedges: list[tuple[ProductNode, str, ProductNode, float]],
+    runs: list[tuple[Trajectory, list[int]]],
+    rejected: list[Rejection],
+) -> ReplayResult:
+    if not runs:
+        raise SteeringError(_no_success_message(dfa, rejected, len(rejected), "strict"), rejected)
+    trajectories = [_relabel(traj, path) for traj, path in runs]
+    counts: Counter[tuple[str, str, str]] = Counter()
+    for traj in trajectories:
+        st = traj.states
+        for t, sym in enumerate(traj.symbols):
+            counts[(st[t], sym, st[t + 1])] += 1
+    all_keys = [(product_state_name(*a), sym, product_state_name(*b)) for a, sym, b, _ in pedges]
+    kept = [k for k in all_keys if k in counts]
+    pruned = [k for k in all_keys if k not in counts]
+    pmm = fill_action_lists(_steered_pmm(skeleton.pmm, dfa, order, kept, counts), trajectories)
+    accepted = [traj.episode for traj, _ in runs]
+    record = _record(dfa, "strict", pmm, len(order), len(pedges), accepted, rejected, len(pruned), "accepted")
+    return ReplayResult(
+        skeleton=_steered_skeleton(skeleton, pmm, trajectories, record),
+        accepted=accepted,
+        rejected=rejected,
+        pruned_edges=pruned,
+        dfa_states=dfa.num_states,
+        product_states=len(order),
+        product_edges=len(pedges),
+        mode="strict",
+        segments=len(trajectories),
+    )
+
+
+def _compositional(
+    skeleton: Skeleton,
+    dfa: DFA,
+    live: frozenset[int],
+    letter: dict[str, int],
+    rejected: list[Rejection],
+    n_prod: int,
+    n_prod_edges: int,
+) -> ReplayResult:
+    base = skeleton.pmm
+    trajs = skeleton.trajectories
+    demonstrated = {(tr.states[t], sym, tr.states[t + 1]) for tr in trajs for t, sym in enumerate(tr.symbols)}
+    demonstrated &= {e.key for e in base.edges}  # a step over a missing PMM edge is no usable segment
+    # Forward reachability over demonstrated product edges is the BFS itself.
+    order, dedges = product_graph(base, dfa, live, allowed=demonstrated)
+    ends = {tr.states[-1] for tr in trajs}
+    if base.accepting is not None:
+        ends &= set(base.accepting)
+    targets = {n for n in order if n[1] in dfa.accepting and n[0] in ends}
+    preds: dict[ProductNode, list[ProductNode]] = {}
+    for a, _, b, _ in dedges:
+        preds.setdefault(b, []).append(a)
+    coreach = set(targets)
+    queue = deque(targets)
+    while queue:
+        b = queue.popleft()
+        for a in preds.get(b, ()):
+            if a not in coreach:
+                coreach.add(a)
+                queue.append(a)
+    if order[0] not in coreach:
+        raise SteeringError(_no_success_message(dfa, rejected, len(trajs), "compositional"), rejected)
+    kept_keys: set[ProductKey] = {(a, sym, b) for a, sym, b, _ in dedges if a in coreach and b in coreach}
+    occupiable: dict[str, list[int]] = {}
+    for q, s in order:
+        if (q, s) in coreach:
+            occupiable.setdefault(q, []).append(s)
+
+    segments = [seg for tr in trajs for seg in _segments(tr, dfa, letter, occupiable, kept_keys)]
+    counts: Counter[tuple[str, str, str]] = Counter()
+    for seg in segments:
+        st = seg.states
+        for t, sym in enumerate(seg.symbols):
+            counts[(st[t], sym, st[t + 1])] += 1
+    # Pruned: every edge of the full product that the stitched graph does not keep.
+    full_order, full_edges = product_graph(base, dfa, live)
+    all_keys = [(product_state_name(*a), sym, product_state_name(*b)) for a, sym, b, _ in full_edges]
+    kept = [k for k in all_keys if k in counts]
+    pruned = [k for k in all_keys if k not in counts]
+    pmm = fill_action_lists(_steered_pmm(base, dfa, full_order, kept, counts), segments)
+    accepted = sorted({seg.episode for seg in segments})
+    record = _record(dfa, "compositional", pmm, n_prod, n_prod_edges, accepted, rejected, len(pruned), "segments")
+    return ReplayResult(
+        skeleton=_steered_skeleton(skeleton, pmm, segments, record),
+        accepted=accepted,
+        rejected=rejected,
+        pruned_edges=pruned,
+        dfa_states=dfa.num_states,
+        product_states=n_prod,
+        product_edges=n_prod_edges,
+        mode="compositional",
+        segments=len(segments),
+    )
+
+
+def _segments(
+    traj: Trajectory,
+    dfa: DFA,
+    letter: dict[str, int],
+    occupiable: dict[str, list[int]],
+    kept: set[ProductKey],
+) -> list[Trajectory]:
+    """The maximal pieces of ``traj`` that run on ``kept`` product edges, from every occupiable start.
+
+    One run per DFA state at each step (deterministic: two runs in the same product state
+    at the same step coincide from then on, so the later-started one is cut there).
+    """
+    trans = dfa.transitions
+    states, symbols = traj.states, traj.symbols
+    active: dict[int, tuple[int, list[int]]] = {}  # DFA state now -> (start step, DFA path so far)
+    out: list[Trajectory] = []
+
+    def emit(t0: int, path: list[int]) -> None:
+        if len(path) > 1:
+            out.append(_relabel(traj, path, t0, t0 + len(path) - 1))
+
+    for t, sym in enumerate(symbols):
+        q, q2 = states[t], states[t + 1]
+        for s in occupiable.get(q, ()):
+            if s not in active:
+                active[s] = (t, [s])
+        nxt: dict[int, tuple[int, list[int]]] = {}
+        # Earlier-started runs first, so a merge keeps the longest run alive.
+        for s, (t0, path) in sorted(active.items(), key=lambda kv: kv[1][0]):
+            s2 = trans[s][letter[sym]]
+            if ((q, s), sym, (q2, s2)) not in kept:
+                emit(t0, path)
+                continue
+            path.append(s2)
+            if s2 in nxt:
+                emit(t0, path)  # merged into an earlier run: this piece ends here
+            else:
+                nxt[s2] = (t0, path)
+        active = nxt
+    for t0, path in active.values():
+        emit(t0, path)
+    return out
+
+
+def product_without_replay(skeleton: Skeleton, dfa: DFA) -> ReplayResult:
+    """The paper's "w/o Replay" ablation: the product skeleton with the base action lists.
+
+    Only unreachable and dead product states are dropped (as ``product`` does); no edge is
+    pruned, no action list rebuilt, probabilities are the base ones. The stored
+    trajectories are each representative trajectory's longest prefix that runs through the
+    product (relabelled with product states), so the skeleton stays valid; ``accepted`` and
+    ``rejected`` report the strict replay verdicts for comparison.
+    """
+    pmm = product(skeleton.pmm, dfa)
+    live = dfa.live_states()
+    letter = {a: i for i, a in enumerate(dfa.alphabet)}
+    base_keys = {e.key for e in skeleton.pmm.edges}
+    accepting_nodes = {split_product_state(n) for n in pmm.accepting or []}
+    trajectories: list[Trajectory] = []
+    accepted: list[int] = []
+    rejected: list[Rejection] = []
+    for traj in skeleton.trajectories:
+        path, why = _run(traj, skeleton.pmm.initial, base_keys, dfa, letter, live, accepting_nodes)
+        if why is None:
+            accepted.append(traj.episode)
+        else:
+            rejected.append(why)
+        if len(path) > 1:
+            trajectories.append(_relabel(traj, path, 0, len(path) - 1))
+    record = _record(dfa, "without_replay", pmm, len(pmm.states), len(pmm.edges), accepted, rejected, 0, "prefixes")
+    return ReplayResult(
+        skeleton=_steered_skeleton(skeleton, pmm, trajectories, record),
+        accepted=accepted,
+        rejected=rejected,
+        pruned_edges=[],
+        dfa_states=dfa.num_states,
+        product_states=len(pmm.states),
+        product_edges=len(pmm.edges),
+        mode="without_replay",
+        segments=len(trajectories),
+    )
+
