@@ -1,0 +1,199 @@
+"""``lerobot-restruct steer``: steer a trained ReStruct checkpoint and save the steered checkpoint.
+
+The output folder is a complete LeRobot ``pretrained_model`` folder (config.json with the
+steered skeleton, the unchanged weights, the processor files copied from the input), so
+``lerobot-eval --policy.path=O`` and ``lerobot-restruct eval`` load it like any other. It
+is written into a temporary sibling folder and renamed into place at the end, so a
+failure leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from .errors import SteeringError
+
+EXAMPLES = """\
+examples:
+  # LTLf over task labels (grounded to clusters through the checkpoint's label table)
+  lerobot-restruct steer --policy.path=outputs/train/stack/checkpoints/last/pretrained_model \\
+      --preference="F(red_on_green)" --output_dir=outputs/steered/red_on_green
+
+  # LTLf over clusters, in the paper's VLM syntax, without replay (the "w/o Replay" ablation)
+  lerobot-restruct steer --policy.path=P --preference="G_not_c3" --syntax clusters --replay none --output_dir=O
+
+  # natural language, through an OpenAI-compatible VLM endpoint
+  lerobot-restruct steer --policy.path=P --preference="stack the red cube first" --syntax natural \\
+      --vlm.base_url=http://localhost:8000/v1 --vlm.model=qwen2.5-vl --output_dir=O
+
+The VLM endpoint, model and key may also come from RESTRUCT_VLM_BASE_URL (or OPENAI_BASE_URL),
+RESTRUCT_VLM_MODEL and RESTRUCT_VLM_API_KEY (or OPENAI_API_KEY).
+"""
+
+PROCESSOR_PREFIXES = ("policy_preprocessor", "policy_postprocessor")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (LeRobot-style dotted flags: ``--policy.path=P``)."""
+    p = argparse.ArgumentParser(
+        prog="lerobot-restruct steer",
+        description="Steer a trained ReStruct policy with a preference (LTLf over clusters or task labels, "
+        "or natural language through a VLM) and save the steered checkpoint, with pictures of the base "
+        "skeleton, the DFA and the steered skeleton.",
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint folder (pretrained_model)")
+    p.add_argument("--preference", required=True, help="the preference (formula or natural language)")
+    p.add_argument("--output_dir", required=True, help="new folder for the steered checkpoint (must not exist "
+                   "or be empty)")
+    p.add_argument("--syntax", default="auto", choices=["auto", "clusters", "labels", "natural"],
+                   help="what the preference's propositions are (auto: clusters or task labels, from the formula)")
+    p.add_argument("--ltl_syntax", default="auto", choices=["auto", "standard", "vlm"],
+                   help="surface syntax of a formula (standard: F G X U ! & |; vlm: F_ G_ not_ _U_ _and_)")
+    p.add_argument("--replay", default="strict", choices=["strict", "compositional", "none"],
+                   help="replay mode; 'none' keeps the base action lists (the paper's w/o Replay ablation)")
+    p.add_argument("--backend", default="auto", choices=["auto", "spot", "builtin"], help="DFA compiler")
+    p.add_argument("--threshold", type=float, default=0.5, help="label grounding majority threshold in (0, 1]")
+    p.add_argument("--vlm.base_url", dest="vlm_base_url", default=None, help="OpenAI-compatible endpoint")
+    p.add_argument("--vlm.model", dest="vlm_model", default=None, help="VLM model name")
+    p.add_argument("--vlm.api_key", dest="vlm_api_key", default=None, help="VLM API key")
+    p.add_argument("--vlm.timeout", dest="vlm_timeout", type=float, default=60.0, help="seconds per request")
+    p.add_argument("--vlm.max_retries", dest="vlm_max_retries", type=int, default=2,
+                   help="retries after an invalid answer or failed request")
+    p.add_argument("--vlm.images_per_cluster", dest="vlm_images", type=int, default=4,
+                   help="representative images per cluster")
+    p.add_argument("--vlm.dataset_root", dest="vlm_dataset_root", default=None,
+                   help="dataset folder to load representative images from (default: the skeleton's provenance)")
+    p.add_argument("--task", default=None, help="task description for the VLM prompts")
+    p.add_argument("--no_pictures", action="store_true", help="do not write the PNG pictures")
+    return p
+
+
+def _check_output_dir(out: Path) -> None:
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise SteeringError(
+            f"output folder {out} already exists and is not empty; choose a new --output_dir (nothing was written)"
+        )
+
+
+def copy_processor_files(src: Path, dst: Path) -> list[str]:
+    """Copy the processor pipelines (``policy_preprocessor*.json`` and their ``.safetensors``) from ``src``."""
+    copied = []
+    for f in sorted(src.iterdir()):
+        if f.is_file() and f.name.startswith(PROCESSOR_PREFIXES) and not (dst / f.name).exists():
+            shutil.copy2(f, dst / f.name)
+            copied.append(f.name)
+    return copied
+
+
+def write_pictures(result: Any, out: Path) -> list[str]:
+    """``base_skeleton.png``, ``dfa.png``, ``steered_skeleton.png`` (and their ``.dot``) into ``out``."""
+    from lerobot_restruct.skeleton import dfa_picture, pmm_to_dot, render
+
+    written = []
+    jobs = [
+        ("base_skeleton", pmm_to_dot(result.base_skeleton.pmm)),
+        ("dfa", dfa_picture(result.dfa)),
+        ("steered_skeleton", pmm_to_dot(result.skeleton.pmm)),
+    ]
+    for name, dot in jobs:
+        (out / f"{name}.dot").write_text(dot)
+        render(dot, out / f"{name}.png")
+        written.append(f"{name}.png")
+    return written
+
+
+def _translator(args: argparse.Namespace, needed: bool) -> Any:
+    if not needed:
+        return None
+    from .translator import VLMTranslator
+
+    return VLMTranslator(
+        base_url=args.vlm_base_url,
+        model=args.vlm_model,
+        api_key=args.vlm_api_key,
+        timeout=args.vlm_timeout,
+        max_retries=args.vlm_max_retries,
+        images_per_cluster=args.vlm_images,
+        task=args.task,
+        dataset_root=args.vlm_dataset_root,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Steer and save; raises ``SteeringError`` (or ``OSError``) on failure, having written nothing."""
+    out = Path(args.output_dir)
+    _check_output_dir(out)
+    src = Path(args.policy_path)
+    from lerobot_restruct.modeling_restruct import RestructPolicy
+
+    from .pipeline import steer_policy_with_result
+
+    policy = RestructPolicy.from_pretrained(str(src))
+    steered, result = steer_policy_with_result(
+        policy,
+        args.preference,
+        syntax=args.syntax,
+        replay=args.replay,
+        translator=_translator(args, args.syntax == "natural"),
+        backend=args.backend,
+        ltl_syntax=args.ltl_syntax,
+        threshold=args.threshold,
+    )
+    print(result.summary())
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        steered.save_pretrained(str(tmp))
+        copied = copy_processor_files(src, tmp) if src.is_dir() else []
+        if not src.is_dir():
+            print(f"warning: {src} is not a local folder; processor files were not copied", file=sys.stderr)
+        record = {
+            "preference": args.preference,
+            "syntax": result.syntax,
+            "formula": result.formula_text,
+            "replay": args.replay,
+            "dfa": result.dfa.to_json(),
+            "grounding": None if result.grounding is None else result.grounding.to_json(),
+            "vlm_formula": None if result.translation is None else result.translation.formula_text,
+            "timings_ms": result.timings,
+            "base_policy": str(src),
+        }
+        (tmp / "steering.json").write_text(json.dumps(record, indent=2))
+        pictures = [] if args.no_pictures else write_pictures(result, tmp)
+        if out.exists():
+            out.rmdir()  # checked empty above
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    print(f"processor files copied: {', '.join(copied) or '(none found)'}")
+    if pictures:
+        print(f"pictures: {', '.join(str(out / p) for p in pictures)}")
+    print(f"steered checkpoint saved to {out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``lerobot-restruct steer``; returns the exit status (0 ok, 1 steering failed, 2 usage)."""
+    args = build_parser().parse_args(argv)
+    try:
+        return run(args)
+    except SteeringError as e:
+        print(f"lerobot-restruct steer: error: {e}", file=sys.stderr)
+        return 1
+    except (OSError, ValueError) as e:
+        print(f"lerobot-restruct steer: error: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

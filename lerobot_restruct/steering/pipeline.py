@@ -1,0 +1,276 @@
+"""The steer pipeline: preference -> formula over clusters -> DFA -> product + replay -> steered skeleton.
+
+``steer_skeleton`` is pure: it never mutates the skeleton it is given, and raises a
+``SteeringError`` (kind in ``errors.py``) before producing anything when a step fails.
+``steer_policy`` computes everything first and builds the new policy last
+(``policy.with_skeleton``), so on any error the base policy is untouched; the steered
+policy shares the base's parameters (bit-identical weights) and keeps the base as
+``_base`` for ``unsteer()``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from lerobot_restruct.logic import (
+    DFA,
+    LTLfParseError,
+    UnknownPropositionError,
+    atoms,
+    compile_dfa,
+    parse,
+    to_string,
+)
+from lerobot_restruct.skeleton import Skeleton, product_without_replay, replay
+
+from .errors import PreferenceError, SteeringError
+from .grounding import GroundingReport, ground_labels, known_labels
+
+SYNTAXES = ("auto", "clusters", "labels", "natural")
+REPLAY_MODES = ("strict", "compositional", "none")
+LTL_SYNTAXES = ("auto", "standard", "vlm")
+
+
+@dataclass
+class SteerResult:
+    """Everything steering computed.
+
+    Attributes:
+        skeleton: the steered skeleton (product with the DFA, replayed unless ``replay="none"``).
+        formula: the preference as a formula over the clusters of ``base_skeleton`` (logic AST).
+        formula_text: ``formula`` in the standard syntax.
+        dfa: the preference's DFA over ``base_skeleton``'s alphabet.
+        replay_result: the skeleton layer's ``ReplayResult`` (accepted/rejected trajectories,
+            pruned edges, DFA and product sizes).
+        syntax: what the preference was read as: "clusters", "labels" or "natural".
+        base_skeleton: the skeleton the product was taken with (the given one, or a refined copy).
+        grounding: the label grounding report (``syntax="labels"``), else ``None``.
+        translation: the VLM translator's result (``syntax="natural"``), else ``None``.
+        timings: milliseconds spent per stage.
+    """
+
+    skeleton: Skeleton
+    formula: Any
+    formula_text: str
+    dfa: DFA
+    replay_result: Any
+    syntax: str
+    base_skeleton: Skeleton
+    grounding: GroundingReport | None = None
+    translation: Any = None
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def summary(self) -> str:
+        """A multi-line human-readable account (what ``lerobot-restruct steer`` prints)."""
+        r = self.replay_result
+        lines = [f"preference read as: {self.syntax}", f"formula over clusters: {self.formula_text}"]
+        if self.grounding is not None:
+            lines += ["label grounding:"] + [f"  {ln}" for ln in self.grounding.lines()]
+        if self.translation is not None:
+            ref = self.translation.refinement
+            lines.append(
+                "VLM refinement: " + ("none" if ref is None else f"split {ref.symbol} into {len(ref.groups)}")
+            )
+            lines.append(f"VLM formula: {self.translation.formula_text}")
+        lines.append(f"DFA: {self.dfa.num_states} states over {len(self.dfa.alphabet)} letters")
+        lines.append(
+            f"product: {len(r.skeleton.pmm.states)} states, {len(r.skeleton.pmm.edges)} edges "
+            f"(base: {len(self.base_skeleton.pmm.states)} states, {len(self.base_skeleton.pmm.edges)} edges)"
+        )
+        lines.append(f"representative trajectories: {len(r.accepted)} accepted, {len(r.rejected)} rejected")
+        for item in r.rejected:
+            lines.append(f"  rejected: {_describe(item)}")
+        lines.append(f"pruned edges: {len(r.pruned_edges)}")
+        for e in r.pruned_edges:
+            lines.append(f"  pruned: {_describe(e)}")
+        lines.append("timings (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in self.timings.items()))
+        return "\n".join(lines)
+
+
+def _describe(item: Any) -> str:
+    """An edge or a rejected trajectory, as text, whatever shape the skeleton layer gives it."""
+    if hasattr(item, "source") and hasattr(item, "symbol") and hasattr(item, "target"):
+        return f"{item.source} --{item.symbol}--> {item.target}"
+    if isinstance(item, tuple) and len(item) == 3 and all(isinstance(x, str) for x in item):
+        return f"{item[0]} --{item[1]}--> {item[2]}"
+    return str(item)
+
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
+
+
+def _parse_preference(text: str, syntax: str, skeleton: Skeleton, ltl_syntax: str) -> tuple[Any, str]:
+    """Parse ``text`` and decide whether it is over clusters or task labels."""
+    clusters = list(skeleton.alphabet.symbols)
+    labels = known_labels(skeleton)
+    if syntax == "clusters":
+        vocabulary = clusters
+    elif syntax == "labels":
+        vocabulary = labels
+    else:
+        vocabulary = clusters + [lab for lab in labels if lab not in clusters]
+    hint = (
+        f"clusters: {', '.join(clusters)}; task labels: {', '.join(labels) or '(none: the skeleton has no labels)'}"
+    )
+    try:
+        formula = parse(text, syntax=ltl_syntax, alphabet=vocabulary)
+    except UnknownPropositionError as e:
+        if syntax == "labels" and labels:
+            from .errors import GroundingError
+
+            raise GroundingError(
+                f"{e}; it is not a task label of this skeleton, so no cluster can ground it ({hint})",
+                groundable=labels,
+            ) from e
+        raise PreferenceError(f"the preference names an unknown proposition: {e} ({hint})") from e
+    except LTLfParseError as e:
+        raise PreferenceError(
+            f"the preference {text!r} is not a valid LTLf formula: {e}. Write it in the standard syntax "
+            "(F, G, X, U, !, &, |, ->) or the VLM syntax (F_, G_, not_, _U_, _and_); for a natural-language "
+            "preference pass syntax='natural' (CLI: --syntax natural) with a VLM endpoint"
+        ) from e
+    names = set(atoms(formula))
+    if syntax != "auto":
+        return formula, syntax
+    in_clusters, in_labels = names & set(clusters), names & set(labels)
+    if names and in_clusters == names and in_labels == names:
+        raise PreferenceError(
+            f"the propositions {sorted(names)} are both cluster names and task labels; pass syntax='clusters' "
+            "or syntax='labels' to say which"
+        )
+    if in_clusters == names:
+        return formula, "clusters"
+    if in_labels == names:
+        return formula, "labels"
+    raise PreferenceError(
+        f"the preference mixes clusters {sorted(in_clusters - in_labels)} and task labels "
+        f"{sorted(in_labels - in_clusters)}; write it over one of the two ({hint})"
+    )
+
+
+def steer_skeleton(
+    skeleton: Skeleton,
+    preference: str,
+    syntax: str = "auto",
+    replay: str = "strict",
+    translator: Any = None,
+    backend: str = "auto",
+    ltl_syntax: str = "auto",
+    threshold: float = 0.5,
+) -> SteerResult:
+    """Steer ``skeleton`` by ``preference``; the given skeleton is never modified.
+
+    Args:
+        skeleton: the base skeleton.
+        preference: LTLf over clusters or task labels (either surface syntax), or natural
+            language (``syntax="natural"``).
+        syntax: what the preference's propositions are: "clusters", "labels", "natural", or
+            "auto" (clusters or labels, from its atoms; never natural language).
+        replay: "strict" or "compositional" replay of the representative trajectories, or
+            "none" (the paper's "w/o Replay" ablation: product only, base action lists kept).
+        translator: a ``VLMTranslator`` (required for ``syntax="natural"``).
+        backend: DFA compiler backend ("auto", "spot", "builtin").
+        ltl_syntax: the formula's surface syntax: "auto", "standard" or "vlm".
+        threshold: label-grounding majority threshold (see ``ground_labels``).
+
+    Raises:
+        PreferenceError, GroundingError, TranslatorError, SteeringError: see ``errors.py``.
+    """
+    _check_choice("syntax", syntax, SYNTAXES)
+    _check_choice("replay", replay, REPLAY_MODES)
+    _check_choice("ltl_syntax", ltl_syntax, LTL_SYNTAXES)
+    if not isinstance(preference, str) or not preference.strip():
+        raise PreferenceError(f"the preference must be a non-empty string, got {preference!r}")
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    grounding = None
+    translation = None
+    base = skeleton
+    if syntax == "natural":
+        if translator is None:
+            from .translator import VLMTranslator
+
+            translator = VLMTranslator()  # from the environment; raises TranslatorError if unconfigured
+        translation = translator.translate(preference, skeleton)
+        formula, base, resolved = translation.formula, translation.skeleton, "natural"
+        timings["translate"] = 1e3 * (time.perf_counter() - t0)
+    else:
+        formula, resolved = _parse_preference(preference, syntax, skeleton, ltl_syntax)
+        timings["parse"] = 1e3 * (time.perf_counter() - t0)
+        if resolved == "labels":
+            t1 = time.perf_counter()
+            formula, base, grounding = ground_labels(formula, skeleton, threshold=threshold)
+            timings["ground"] = 1e3 * (time.perf_counter() - t1)
+    t1 = time.perf_counter()
+    letters = list(base.pmm.alphabet)
+    try:
+        dfa = compile_dfa(formula, letters, backend=backend)
+    except (LTLfParseError, UnknownPropositionError) as e:
+        raise PreferenceError(f"the formula {to_string(formula)!r} cannot be compiled over {letters}: {e}") from e
+    timings["dfa"] = 1e3 * (time.perf_counter() - t1)
+    t1 = time.perf_counter()
+    if replay == "none":
+        result = product_without_replay(base, dfa)
+    else:
+        result = _replay(base, dfa, replay)
+    timings["product+replay"] = 1e3 * (time.perf_counter() - t1)
+    steered = result.skeleton
+    if steered is base or steered is skeleton:
+        raise SteeringError("internal error: the skeleton layer returned the base skeleton object itself")
+    # Provenance in the steered skeleton (a fresh object, so the base's meta is untouched).
+    history = list(base.meta.get("steering", []))
+    history.append({"preference": preference, "syntax": resolved, "formula": to_string(formula), "replay": replay})
+    steered.meta = {**steered.meta, "steering": history}
+    timings["total"] = 1e3 * (time.perf_counter() - t0)
+    return SteerResult(
+        skeleton=steered,
+        formula=formula,
+        formula_text=to_string(formula),
+        dfa=dfa,
+        replay_result=result,
+        syntax=resolved,
+        base_skeleton=base,
+        grounding=grounding,
+        translation=translation,
+        timings=timings,
+    )
+
+
+def _replay(skeleton: Skeleton, dfa: DFA, mode: str) -> Any:
+    return replay(skeleton, dfa, mode=mode)
+
+
+def base_skeleton_of(policy: Any) -> Skeleton:
+    """The skeleton a policy runs on, from its config (``config.skeleton`` holds the JSON)."""
+    data = getattr(getattr(policy, "config", None), "skeleton", None)
+    if data is None:
+        raise SteeringError(
+            "the policy has no skeleton (config.skeleton is empty); train it or load a checkpoint first"
+        )
+    return Skeleton.from_json(data)
+
+
+def steer_policy_with_result(policy: Any, preference: str, **kw: Any) -> tuple[Any, SteerResult]:
+    """``steer_policy`` that also returns the ``SteerResult`` (for the CLI and reports)."""
+    result = steer_skeleton(base_skeleton_of(policy), preference, **kw)
+    # Everything is computed; only now build the new policy (atomicity: the base is untouched above).
+    steered = policy.with_skeleton(result.skeleton)
+    if steered is policy or getattr(steered, "config", None) is getattr(policy, "config", None):
+        raise SteeringError("internal error: with_skeleton must return a new policy with its own config")
+    steered.config.skeleton = result.skeleton.to_json()
+    steered._base = getattr(policy, "_base", None) or policy
+    steered._steer_result = result
+    return steered, result
+
+
+def steer_policy(policy: Any, preference: str, **kw: Any) -> Any:
+    """A steered copy of ``policy``: same (shared, bit-identical) weights, the steered skeleton.
+
+    Keyword arguments are those of ``steer_skeleton``. The base policy is unchanged, on
+    success and on every error; ``steered._base`` is the original for ``unsteer()``.
+    """
+    return steer_policy_with_result(policy, preference, **kw)[0]
