@@ -1,18 +1,42 @@
 """The skeleton layer: PMM data model, product with a DFA, replay, extraction. No torch outside extraction."""
 
 from .alphabet import NOISE_SYMBOL, Alphabet, cluster_symbol
+from .draw import GraphvizError, cluster_table, dfa_picture, pmm_to_dot, render, skeleton_picture
+from .errors import SteeringError
 from .pmm import PMM, ActionItem, Edge, SkeletonError, Trajectory, fill_action_lists
+from .product import product, product_state_name, split_product_state
+from .refine import assignment_from_representatives, member_rows, refine_cluster, subcluster_symbol
+from .replay import REPLAY_MODES, Rejection, ReplayResult, product_without_replay, replay
 from .skeleton import Skeleton
 
 __all__ = [
     "NOISE_SYMBOL",
     "PMM",
+    "REPLAY_MODES",
     "ActionItem",
     "Alphabet",
     "Edge",
+    "GraphvizError",
+    "Rejection",
+    "ReplayResult",
     "Skeleton",
     "SkeletonError",
+    "SteeringError",
     "Trajectory",
+    "assignment_from_representatives",
     "cluster_symbol",
+    "cluster_table",
+    "dfa_picture",
     "fill_action_lists",
+    "member_rows",
+    "pmm_to_dot",
+    "product",
+    "product_state_name",
+    "product_without_replay",
+    "refine_cluster",
+    "render",
+    "replay",
+    "skeleton_picture",
+    "split_product_state",
+    "subcluster_symbol",
 ]
