@@ -6,7 +6,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
-from lerobot.optim import AdamWConfig
+from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
+
+from .skeleton.extract.config import ExtractionConfig
 
 
 @PreTrainedConfig.register_subclass("restruct")
@@ -14,31 +16,116 @@ from lerobot.optim import AdamWConfig
 class RestructConfig(PreTrainedConfig):
     """ReStruct: a PMM skeleton with per-edge action lists, and an attention controller over them.
 
-    Args:
-        skeleton: the task structure as plain JSON data (``Skeleton.to_json()``): PMM,
-            alphabet, representative trajectories, label table. ``None`` until it is
-            extracted from the training dataset or loaded from ``skeleton_path``.
-        skeleton_path: a skeleton JSON file, or a checkpoint folder whose ``config.json``
-            holds one, to use instead of extracting from the dataset.
-        normalization_mapping: how each feature type is normalised by the processors.
-        optimizer_lr: AdamW learning rate.
+    The controller (paper, eq. "lowlevel") is
+    ``a_prt = SoftAttn(phi(o_t), list)``, ``a_raw = a_prt + MLP(phi(z_t) - phi(c_t), a_prt)``,
+    ``a = clamp(a_raw, range(list))``, where the list is the action list of the PMM edge active at ``t``.
+
+    Skeleton:
+        skeleton: the task structure as plain JSON data (``Skeleton.to_json()``): PMM with its per-edge
+            action lists, alphabet, representative trajectories, label table. ``None`` until it is
+            extracted from the training dataset or loaded from ``skeleton_path``. It is saved in
+            ``config.json``, so a checkpoint carries its skeleton. When set, it wins over ``skeleton_path``.
+        skeleton_path: a skeleton JSON file (``Skeleton.save``), or a checkpoint folder (or its
+            ``pretrained_model`` parent) whose ``config.json`` holds one, to use instead of extracting.
+        extraction: the skeleton-extraction hyperparameters (ENAP's procedure), used when the policy is
+            built for training without a skeleton.
+
+    Encoder phi (takes the alphabet-normalised state feature ``z_t``, and the images if any):
+        encoder_hidden_dims: hidden widths of the state MLP.
+        embed_dim: output width of phi's state branch.
+        image_channels: conv channels of the small CNN used when the inputs include images.
+        image_embed_dim: output width of the CNN branch (concatenated to the state embedding).
+        use_images: feed image inputs (if the dataset has any) through the CNN branch.
+
+    Attention (SoftAttn over the active edge's list):
+        attention_dim: width of queries and keys. A key is ``W_k [item feature ; item action]``.
+        attention_temperature: softmax temperature on ``q.k / sqrt(attention_dim)``.
+        max_list_len: the longest action list the controller attends over; longer lists are
+            subsampled evenly (deterministic) to bound memory and time.
+
+    Residual MLP and clamp:
+        residual_hidden_dims: hidden widths of the residual MLP on ``[phi(z_t) - phi(c_t), a_prt]``.
+        dropout: dropout in the encoder and residual MLP during training.
+        residual_init_scale: std of the residual MLP's last layer at init (near zero, so training starts
+            from the attention prototype).
+        use_attention_clamp: ``False`` is the paper's ablation "w/o Attention + Clamp": each list is
+            collapsed to its mean action, which replaces ``a_prt``, and there is no clamp.
+        prototype_loss_weight: weight of the auxiliary behaviour-cloning loss on ``a_prt`` itself,
+            which trains the attention directly (the clamp stops gradients outside the list range).
+        loss: ``"mse"`` or ``"l1"`` between the clamped action and the demonstrated one.
+
+    Training (used by lerobot-train through the presets):
+        optimizer_lr: AdamW learning rate (peak of the cosine schedule).
         optimizer_weight_decay: AdamW weight decay.
+        optimizer_grad_clip_norm: gradient clipping norm.
+        scheduler_warmup_steps: linear warmup steps of the cosine schedule.
+        scheduler_decay_steps: cosine decay length; LeRobot shrinks it to ``--steps`` when shorter.
+        scheduler_decay_lr: final learning rate of the cosine schedule.
+        n_action_steps: actions returned per observation (restruct acts per step: must be 1).
+
+    Also inherited: ``device`` (``"cpu"``, ``"cuda"``), ``input_features``/``output_features``
+    (filled from the dataset), ``normalization_mapping`` (state and env-state IDENTITY: the model
+    normalises with the alphabet's own mean/std so symbol assignment and phi share one normalisation;
+    actions IDENTITY because the clamp uses raw list ranges; images MEAN_STD).
     """
 
     skeleton: dict[str, Any] | None = None
     skeleton_path: str | None = None
+    extraction: ExtractionConfig = field(default_factory=ExtractionConfig)
+
+    encoder_hidden_dims: list[int] = field(default_factory=lambda: [256, 256])
+    embed_dim: int = 128
+    image_channels: list[int] = field(default_factory=lambda: [32, 64, 64])
+    image_embed_dim: int = 64
+    use_images: bool = True
+
+    attention_dim: int = 64
+    attention_temperature: float = 1.0
+    max_list_len: int = 256
+
+    residual_hidden_dims: list[int] = field(default_factory=lambda: [256, 256])
+    dropout: float = 0.0
+    residual_init_scale: float = 1e-3
+    use_attention_clamp: bool = True
+    prototype_loss_weight: float = 0.5
+    loss: str = "mse"
+
+    n_action_steps: int = 1
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
             "VISUAL": NormalizationMode.MEAN_STD,
-            "STATE": NormalizationMode.MEAN_STD,
-            "ENV": NormalizationMode.MEAN_STD,
+            "STATE": NormalizationMode.IDENTITY,
+            "ENV": NormalizationMode.IDENTITY,
             "ACTION": NormalizationMode.IDENTITY,
         }
     )
 
-    optimizer_lr: float = 3e-4
+    optimizer_lr: float = 1e-3
     optimizer_weight_decay: float = 1e-4
+    optimizer_grad_clip_norm: float = 10.0
+    scheduler_warmup_steps: int = 100
+    scheduler_decay_steps: int = 5000
+    scheduler_decay_lr: float = 1e-5
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.n_action_steps != 1:
+            raise ValueError(
+                f"restruct acts one step at a time (the PMM state advances every step); "
+                f"n_action_steps must be 1, got {self.n_action_steps}"
+            )
+        if self.loss not in ("mse", "l1"):
+            raise ValueError(f"restruct loss must be 'mse' or 'l1', got {self.loss!r}")
+        if self.attention_temperature <= 0:
+            raise ValueError(f"attention_temperature must be > 0, got {self.attention_temperature}")
+        if self.max_list_len < 1:
+            raise ValueError(f"max_list_len must be >= 1, got {self.max_list_len}")
+        if self.skeleton is not None and not isinstance(self.skeleton, dict):
+            raise ValueError(
+                f"RestructConfig.skeleton must be the JSON object of a Skeleton (Skeleton.to_json()), "
+                f"got {type(self.skeleton).__name__}"
+            )
 
     @property
     def observation_delta_indices(self) -> None:
@@ -53,10 +140,19 @@ class RestructConfig(PreTrainedConfig):
         return None
 
     def get_optimizer_preset(self) -> AdamWConfig:
-        return AdamWConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
 
-    def get_scheduler_preset(self) -> None:
-        return None
+    def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
+        return CosineDecayWithWarmupSchedulerConfig(
+            peak_lr=self.optimizer_lr,
+            decay_lr=self.scheduler_decay_lr,
+            num_warmup_steps=self.scheduler_warmup_steps,
+            num_decay_steps=self.scheduler_decay_steps,
+        )
 
     def validate_features(self) -> None:
         if not self.input_features:

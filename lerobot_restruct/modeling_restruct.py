@@ -1,0 +1,620 @@
+"""The ``restruct`` policy: a PMM skeleton tracked at every step, and the attention controller of the paper.
+
+Paper, section 3.3 (eq. "lowlevel")::
+
+    a_prt = SoftAttn(phi(o_t), a_list)                 # over the active edge's action list
+    a_raw = a_prt + MLP(phi(o_t) - c_t, a_prt)
+    a     = Clamp(a_raw, a_list)                       # per-dimension [min, max] of the list
+
+The active edge comes from tracking the PMM: in state ``q_t`` the observation's symbol is the
+1-NN over the alphabet's stored features restricted to the symbols with an edge out of ``q_t``;
+the edge ``(q_t, symbol) -> q_{t+1}`` is active at ``t`` and ``q_{t+1}`` is the next state. Training
+replays every episode the same way, so each frame's active edge is the one inference would see.
+
+The skeleton lives in ``config.skeleton`` (plain JSON, saved in ``config.json``); everything the
+controller derives from it (padded lists, ranges, centroids, normalisation, per-state 1-NN
+reference sets) is rebuilt at construction and kept in NON-persistent buffers. So
+``model.safetensors`` holds only the learned parameters, and a policy with a new (steered)
+skeleton (``with_skeleton``) has bit-identical weights.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812  (the usual torch alias)
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+from torch import Tensor, nn
+
+from .configuration_restruct import RestructConfig
+from .skeleton import Skeleton, SkeletonError
+
+logger = logging.getLogger(__name__)
+
+NO_EDGE = -1
+
+
+# ---------------------------------------------------------------------------------------------
+# Skeleton resolution (config.skeleton | skeleton_path | extraction from the training dataset)
+# ---------------------------------------------------------------------------------------------
+def load_skeleton_from_path(path: str | Path) -> Skeleton:
+    """Load a skeleton JSON file, or the skeleton in a checkpoint folder's ``config.json``.
+
+    A folder may be the ``pretrained_model`` folder itself or its parent.
+    """
+    path = Path(path)
+    if path.is_dir():
+        for candidate in (path / "config.json", path / "pretrained_model" / "config.json"):
+            if candidate.is_file():
+                try:
+                    data = json.loads(candidate.read_text())
+                except json.JSONDecodeError as e:
+                    raise SkeletonError(f"{candidate} does not parse as JSON: {e}") from None
+                sk = data.get("skeleton") if isinstance(data, dict) else None
+                if sk is None:
+                    raise SkeletonError(
+                        f"{candidate} holds no restruct skeleton; point skeleton_path at a restruct checkpoint "
+                        "or at a skeleton JSON written by `lerobot-restruct extract`"
+                    )
+                return _skeleton_from_json(sk, where=str(candidate))
+        raise SkeletonError(f"skeleton_path {path} is a folder without config.json (nor pretrained_model/config.json)")
+    if not path.is_file():
+        raise SkeletonError(f"skeleton_path {path} does not exist; give a skeleton JSON file or a checkpoint folder")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise SkeletonError(f"skeleton file {path} does not parse as JSON: {e}") from None
+    if isinstance(data, dict) and "pmm" not in data and isinstance(data.get("skeleton"), dict):
+        data = data["skeleton"]  # a config.json given as a file
+    return _skeleton_from_json(data, where=str(path))
+
+
+def _skeleton_from_json(data: Any, where: str) -> Skeleton:
+    try:
+        return Skeleton.from_json(data)
+    except SkeletonError as e:
+        raise SkeletonError(
+            f"the restruct skeleton in {where} is malformed: {e}. Re-extract it (`lerobot-restruct extract`) and "
+            "pass it as --policy.skeleton_path, or retrain the policy"
+        ) from None
+
+
+def _is_distributed() -> bool:
+    dist = torch.distributed
+    return dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1
+
+
+def extract_skeleton_for_training(config: RestructConfig, dataset_meta: Any) -> Skeleton:
+    """Extract the skeleton from the training dataset (``dataset_meta.root``) with ``config.extraction``.
+
+    Under ``accelerate launch`` / torch.distributed, rank 0 extracts and broadcasts the JSON so that
+    every process trains with the very same skeleton (extraction is deterministic for a seed, but
+    broadcasting also saves the other ranks the work and removes any doubt about float determinism
+    across processes).
+    """
+    from .skeleton.extract import extract_from_dataset  # lazy: pulls in the RNN training code (torch, sklearn)
+
+    root = getattr(dataset_meta, "root", None)
+    if root is None:
+        raise SkeletonError("the training dataset metadata has no root folder, so restruct cannot extract a skeleton")
+    repo_id = getattr(dataset_meta, "repo_id", None)
+
+    def _extract() -> str:
+        result = extract_from_dataset(root, repo_id=repo_id, config=config.extraction)
+        sk = getattr(result, "skeleton", result)  # extract_from_dataset may return an ExtractionResult
+        return json.dumps(sk.to_json())
+
+    if _is_distributed():
+        rank = torch.distributed.get_rank()
+        payload: list[str | None] = [_extract() if rank == 0 else None]
+        torch.distributed.broadcast_object_list(payload, src=0)
+        text = payload[0]
+        assert text is not None
+    else:
+        text = _extract()
+    return Skeleton.from_json(text)
+
+
+def resolve_skeleton(config: RestructConfig, dataset_meta: Any | None) -> Skeleton:
+    """The policy's skeleton: ``config.skeleton``, else ``config.skeleton_path``, else extracted from the dataset.
+
+    Stores the result in ``config.skeleton`` so that ``config.json`` carries it.
+    """
+    if config.skeleton is not None:
+        sk = _skeleton_from_json(config.skeleton, where="the policy config (config.json 'skeleton')")
+    elif config.skeleton_path:
+        sk = load_skeleton_from_path(config.skeleton_path)
+        config.skeleton = sk.to_json()
+    elif dataset_meta is not None:
+        logger.info("restruct: no skeleton given; extracting one from the training dataset %s", dataset_meta.root)
+        sk = extract_skeleton_for_training(config, dataset_meta)
+        config.skeleton = sk.to_json()
+    else:
+        raise SkeletonError(
+            "restruct has no skeleton: the config (config.json) holds none, no skeleton_path is set and there is "
+            "no training dataset to extract one from. Load a trained restruct checkpoint (--policy.path=...), or "
+            "pass --policy.skeleton_path=skeleton.json, or train with a dataset"
+        )
+    return sk
+
+
+# ---------------------------------------------------------------------------------------------
+# PMM tracking (numpy; shared by inference and by the training-time replay)
+# ---------------------------------------------------------------------------------------------
+class PMMTracker:
+    """Per-state 1-NN reference sets for fast symbol assignment and edge lookup.
+
+    For every state ``q`` it keeps the stored alphabet features whose symbol has an edge out of
+    ``q`` (``Alphabet.assign``'s restriction; the centroids of those symbols when no stored
+    feature is left), and for each reference row the edge id and target state it leads to. One
+    step is then a single distance computation and an argmin.
+    """
+
+    def __init__(self, skeleton: Skeleton) -> None:
+        pmm, alphabet = skeleton.pmm, skeleton.alphabet
+        self.states = list(pmm.states)
+        self.state_index = {s: i for i, s in enumerate(self.states)}
+        self.initial = self.state_index[pmm.initial]
+        edge_id = {e.key: i for i, e in enumerate(pmm.edges)}
+        feats = np.asarray(alphabet.features, dtype=np.float32).reshape(-1, alphabet.dim)
+        feat_syms = np.asarray(alphabet.feature_symbols, dtype=object)
+        self.ref_feats: list[np.ndarray | None] = []
+        self.ref_edge: list[np.ndarray | None] = []
+        self.ref_next: list[np.ndarray | None] = []
+        for s in self.states:
+            allowed = pmm.symbols_from(s)
+            if not allowed:
+                self.ref_feats.append(None)
+                self.ref_edge.append(None)
+                self.ref_next.append(None)
+                continue
+            mask = np.isin(feat_syms, allowed) if len(feat_syms) else np.zeros(0, dtype=bool)
+            if mask.any():
+                ref, syms = feats[mask], list(feat_syms[mask])
+            else:  # same fallback as Alphabet._reference: the allowed symbols' centroids
+                names = [a for a in allowed if a in alphabet.centroids]
+                if not names:
+                    raise SkeletonError(f"state {s!r}: none of its symbols {allowed} has a centroid in the alphabet")
+                ref = np.asarray([alphabet.centroids[a] for a in names], dtype=np.float32)
+                syms = names
+            target_of = {a: pmm.successor(s, a) for a in allowed}
+            edges = np.asarray([edge_id[(s, a, target_of[a])] for a in syms], dtype=np.int64)
+            nxt = np.asarray([self.state_index[target_of[a]] for a in syms], dtype=np.int64)
+            self.ref_feats.append(np.ascontiguousarray(ref))
+            self.ref_edge.append(edges)
+            self.ref_next.append(nxt)
+        if self.ref_feats[self.initial] is None:
+            raise SkeletonError(f"the initial state {pmm.initial!r} has no outgoing edge, so the policy cannot act")
+
+    def step(self, state: int, z: np.ndarray) -> tuple[int, int]:
+        """``(edge id, next state)`` for normalised feature ``z`` in ``state``; ``(NO_EDGE, state)`` at a dead end."""
+        ref = self.ref_feats[state]
+        if ref is None:
+            return NO_EDGE, state
+        d = ref - z
+        i = int(np.einsum("ij,ij->i", d, d).argmin())
+        return int(self.ref_edge[state][i]), int(self.ref_next[state][i])  # type: ignore[index]
+
+    def track(self, z_seq: np.ndarray) -> np.ndarray:
+        """The active edge of every step of one episode (rows of normalised features), from ``q0``.
+
+        A state without outgoing edges holds the last edge (as ``select_action`` does).
+        """
+        out = np.empty(len(z_seq), dtype=np.int64)
+        state, last = self.initial, NO_EDGE
+        for t in range(len(z_seq)):
+            e, state = self.step(state, z_seq[t])
+            if e == NO_EDGE:
+                e = last
+            out[t] = e
+            last = e
+        return out
+
+
+def _read_frames(root: str | Path, keys: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(index, episode_index, frame_index, features)`` of every frame of a LeRobotDataset v3, sorted by episode/frame.
+
+    Reads the parquet files directly (pyarrow) because only a few columns are needed and
+    building a ``LeRobotDataset`` would also decode images/videos.
+    """
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    files = sorted(Path(root).glob("data/*/*.parquet"))
+    if not files:
+        raise SkeletonError(f"no parquet data files under {root}/data; is it a LeRobotDataset v3 root?")
+    idx, ep, fr, cols = [], [], [], []
+    for f in files:
+        table = pq.read_table(f, columns=["index", "episode_index", "frame_index", *keys])
+        idx.append(table.column("index").to_numpy())
+        ep.append(table.column("episode_index").to_numpy())
+        fr.append(table.column("frame_index").to_numpy())
+        parts = []
+        for k in keys:
+            col = table.column(k)
+            flat = pc.list_flatten(col).to_numpy().astype(np.float32)
+            parts.append(flat.reshape(len(table), -1))
+        cols.append(np.concatenate(parts, axis=1))
+    index, episode, frame, x = (np.concatenate(a) for a in (idx, ep, fr, cols))
+    order = np.lexsort((frame, episode))
+    return index[order], episode[order], frame[order], x[order]
+
+
+def frame_active_edges(skeleton: Skeleton, tracker: PMMTracker, root: str | Path) -> np.ndarray:
+    """Global frame ``index`` -> active edge id, by replaying every episode (``NO_EDGE`` for unknown indices)."""
+    keys = skeleton.feature_keys
+    index, episode, _, x = _read_frames(root, keys)
+    if x.shape[1] != skeleton.alphabet.dim:
+        raise SkeletonError(
+            f"the dataset's {keys} have {x.shape[1]} dims but the skeleton's alphabet has {skeleton.alphabet.dim}; "
+            "the skeleton was extracted from a different dataset"
+        )
+    z = skeleton.alphabet.normalize(x)
+    table = np.full(int(index.max()) + 1, NO_EDGE, dtype=np.int64)
+    bounds = np.flatnonzero(np.diff(episode)) + 1
+    for rows in np.split(np.arange(len(index)), bounds):
+        table[index[rows]] = tracker.track(z[rows])
+    return table
+
+
+# ---------------------------------------------------------------------------------------------
+# Action lists as padded tensors
+# ---------------------------------------------------------------------------------------------
+def build_list_tensors(skeleton: Skeleton, max_len: int) -> dict[str, Tensor]:
+    """Pad every edge's action list: actions ``[E, L, A]``, features ``[E, L, D]``, mask ``[E, L]``,
+    ranges ``[E, A]``, means ``[E, A]``, and the centroid of each edge's symbol ``[E, D]``.
+
+    An edge with an empty list (edges seen only in non-representative episodes) borrows the
+    union of the lists of the edges with the same symbol, else of the edges leaving the same
+    state, else every action: the controller always has a non-empty candidate pool.
+    """
+    pmm, alphabet = skeleton.pmm, skeleton.alphabet
+    dim, a_dim = alphabet.dim, skeleton.action_dim
+    if not pmm.edges:
+        raise SkeletonError("the skeleton's PMM has no edges")
+    items_all = [it for e in pmm.edges for it in e.actions]
+    if not items_all:
+        raise SkeletonError("the skeleton's action lists are all empty; fill them (fill_action_lists) before training")
+    by_symbol: dict[str, list] = {}
+    by_source: dict[str, list] = {}
+    for e in pmm.edges:
+        by_symbol.setdefault(e.symbol, []).extend(e.actions)
+        by_source.setdefault(e.source, []).extend(e.actions)
+    lists = []
+    for e in pmm.edges:
+        items = e.actions or by_symbol.get(e.symbol) or by_source.get(e.source) or items_all
+        if len(items) > max_len:  # evenly spaced, deterministic subsample
+            pick = np.unique(np.linspace(0, len(items) - 1, max_len).round().astype(int))
+            items = [items[i] for i in pick]
+        lists.append((e, items))
+    n_e, n_l = len(lists), max(len(items) for _, items in lists)
+    acts = np.zeros((n_e, n_l, a_dim), np.float32)
+    feats = np.zeros((n_e, n_l, dim), np.float32)
+    mask = np.zeros((n_e, n_l), bool)
+    cents = np.zeros((n_e, dim), np.float32)
+    for i, (e, items) in enumerate(lists):
+        cent = np.asarray(alphabet.centroids[e.symbol], np.float32)
+        cents[i] = cent
+        for j, it in enumerate(items):
+            acts[i, j] = it.action
+            feats[i, j] = it.feature if it.feature is not None and len(it.feature) == dim else cent
+            mask[i, j] = True
+    big = np.float32(np.finfo(np.float32).max)
+    lo = np.where(mask[..., None], acts, big).min(1)
+    hi = np.where(mask[..., None], acts, -big).max(1)
+    mean = (acts * mask[..., None]).sum(1) / mask.sum(1, keepdims=True)
+    return {
+        "list_actions": torch.from_numpy(acts),
+        "list_features": torch.from_numpy(feats),
+        "list_mask": torch.from_numpy(mask),
+        "list_min": torch.from_numpy(lo),
+        "list_max": torch.from_numpy(hi),
+        "list_mean": torch.from_numpy(mean.astype(np.float32)),
+        "edge_centroid": torch.from_numpy(cents),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Networks
+# ---------------------------------------------------------------------------------------------
+def _mlp(in_dim: int, hidden: Sequence[int], out_dim: int, dropout: float) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    d = in_dim
+    for h in hidden:
+        layers += [nn.Linear(d, h), nn.ReLU()]
+        if dropout > 0:
+            layers.append(nn.Dropout(dropout))
+        d = h
+    layers.append(nn.Linear(d, out_dim))
+    return nn.Sequential(*layers)
+
+
+class SmallCNN(nn.Module):
+    """A small conv encoder for one camera: strided convs, global average pool, linear head."""
+
+    def __init__(self, in_channels: int, channels: Sequence[int], out_dim: int) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        c = in_channels
+        for i, ch in enumerate(channels):
+            layers += [nn.Conv2d(c, ch, kernel_size=5 if i == 0 else 3, stride=2, padding=1), nn.ReLU()]
+            c = ch
+        self.conv = nn.Sequential(*layers)
+        self.head = nn.Linear(c, out_dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.head(self.conv(x).mean(dim=(-2, -1)))
+
+
+# ---------------------------------------------------------------------------------------------
+# The policy
+# ---------------------------------------------------------------------------------------------
+class RestructPolicy(PreTrainedPolicy):
+    """ReStruct as a LeRobot policy: PMM skeleton tracking + attention/residual/clamp controller.
+
+    Args:
+        config: the policy config; ``config.skeleton`` (or ``skeleton_path``) gives the skeleton.
+            Without either, ``dataset_meta`` must be given and the skeleton is extracted from it.
+        dataset_stats: unused (normalisation happens in the processors and with the alphabet's stats).
+        dataset_meta: the training dataset's metadata (``lerobot-train`` passes it): the source for
+            extraction and for each training frame's active edge.
+    """
+
+    config_class = RestructConfig
+    name = "restruct"
+
+    def __init__(
+        self,
+        config: RestructConfig,
+        dataset_stats: dict[str, dict[str, Tensor]] | None = None,
+        dataset_meta: Any | None = None,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        skeleton = resolve_skeleton(config, dataset_meta)
+        self._setup_skeleton(skeleton)
+
+        cfg = config
+        d, a = self.feature_dim, self.action_dim
+        self.image_keys = (
+            sorted(cfg.image_features) if cfg.use_images and cfg.input_features else []
+        )
+        self.state_encoder = _mlp(d, cfg.encoder_hidden_dims, cfg.embed_dim, cfg.dropout)
+        img_dim = 0
+        if self.image_keys:
+            channels = {cfg.image_features[k].shape[0] for k in self.image_keys}
+            if len(channels) != 1:
+                raise ValueError(f"restruct's CNN needs one channel count for all cameras, got {sorted(channels)}")
+            self.image_encoder = SmallCNN(channels.pop(), cfg.image_channels, cfg.image_embed_dim)
+            img_dim = cfg.image_embed_dim * len(self.image_keys)
+        if cfg.use_attention_clamp:
+            self.query = nn.Linear(cfg.embed_dim + img_dim, cfg.attention_dim)
+            self.key = nn.Linear(d + a, cfg.attention_dim)
+        self.residual = _mlp(cfg.embed_dim + img_dim + a, cfg.residual_hidden_dims, a, cfg.dropout)
+        last = self.residual[-1]
+        assert isinstance(last, nn.Linear)
+        nn.init.normal_(last.weight, std=cfg.residual_init_scale)
+        nn.init.zeros_(last.bias)
+
+        if dataset_meta is not None and getattr(dataset_meta, "root", None) is not None:
+            table = frame_active_edges(self.skeleton, self.tracker, dataset_meta.root)
+            self.register_buffer("frame_edge", torch.from_numpy(table), persistent=False)
+        else:
+            self.register_buffer("frame_edge", torch.zeros(0, dtype=torch.long), persistent=False)
+        self.__dict__["_base"] = None  # not a submodule: the unsteered policy, set by steering
+        self.reset()
+
+    # -- skeleton-derived state ------------------------------------------------------------------
+    def _setup_skeleton(self, skeleton: Skeleton) -> None:
+        self.skeleton = skeleton
+        alphabet = skeleton.alphabet
+        keys = list(skeleton.feature_keys)
+        inputs = self.config.input_features or {}
+        if not keys:  # older skeletons: the state then env-state inputs, in that order
+            keys = [k for k in (OBS_STATE, OBS_ENV_STATE) if k in inputs]
+            if not keys:
+                raise SkeletonError(
+                    "the skeleton names no feature_keys and the config has no observation.state / "
+                    "observation.environment_state input to take them from"
+                )
+            skeleton.feature_keys = keys
+        if inputs:
+            missing = [k for k in keys if k not in inputs]
+            if missing:
+                raise SkeletonError(
+                    f"the skeleton's feature keys {missing} are not inputs of this policy ({sorted(inputs)}); "
+                    "the skeleton was extracted from a dataset with other observations"
+                )
+            dim = sum(int(np.prod(inputs[k].shape)) for k in keys)
+            if dim != alphabet.dim:
+                raise SkeletonError(
+                    f"the inputs {keys} have {dim} dims in total but the skeleton's alphabet has {alphabet.dim}"
+                )
+        self.feature_keys = keys
+        self.feature_dim = alphabet.dim
+        self.action_dim = skeleton.action_dim
+        out = self.config.output_features or {}
+        if ACTION in out and int(np.prod(out[ACTION].shape)) != self.action_dim:
+            raise SkeletonError(
+                f"the skeleton's actions have {self.action_dim} dims but the policy outputs "
+                f"{tuple(out[ACTION].shape)}"
+            )
+        self.tracker = PMMTracker(skeleton)
+        tensors = build_list_tensors(skeleton, self.config.max_list_len)
+        tensors["feature_mean"] = torch.tensor(alphabet.mean, dtype=torch.float32)
+        tensors["feature_std"] = torch.tensor(alphabet.std, dtype=torch.float32)
+        for name, t in tensors.items():
+            # Non-persistent: the skeleton (config.json) is the single source of these tensors.
+            self.register_buffer(name, t, persistent=False)
+        self.num_edges = len(skeleton.pmm.edges)
+
+    # -- LeRobot API -----------------------------------------------------------------------------
+    def get_optim_params(self) -> Any:
+        return self.parameters()
+
+    def reset(self) -> None:
+        """Back to ``q0`` for every env (the batch size is learnt at the next ``select_action``)."""
+        self._states: list[int] | None = None
+        self._last_edges: list[int] | None = None
+
+    @property
+    def current_states(self) -> list[str] | None:
+        """The PMM state of each env (``None`` right after ``reset``)."""
+        return None if self._states is None else [self.tracker.states[s] for s in self._states]
+
+    def _features(self, batch: dict[str, Tensor]) -> Tensor:
+        """The alphabet-normalised feature ``z`` ``[B, D]`` from the raw observations of ``batch``."""
+        try:
+            parts = [batch[k].reshape(batch[k].shape[0], -1) for k in self.feature_keys]
+        except KeyError as e:
+            raise KeyError(
+                f"restruct needs the observation {e.args[0]!r} (its skeleton's features are {self.feature_keys}); "
+                f"the batch has {sorted(batch)}"
+            ) from None
+        x = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+        return (x.to(self.feature_mean.dtype) - self.feature_mean) / self.feature_std
+
+    def _image_embedding(self, batch: dict[str, Tensor]) -> Tensor | None:
+        if not self.image_keys:
+            return None
+        imgs = [batch[k] for k in self.image_keys]
+        n, b = len(imgs), imgs[0].shape[0]
+        emb = self.image_encoder(torch.cat(imgs, dim=0))
+        return emb.reshape(n, b, -1).transpose(0, 1).reshape(b, -1)
+
+    def _controller(self, z: Tensor, img: Tensor | None, edge: Tensor) -> tuple[Tensor, Tensor]:
+        """``(a, a_prt)`` for normalised features ``z`` ``[B, D]`` under active edges ``edge`` ``[B]``."""
+        b = z.shape[0]
+        h_both = self.state_encoder(torch.cat([z, self.edge_centroid[edge]], dim=0))
+        h, h_c = h_both[:b], h_both[b:]
+        # The within-cluster offset phi(o_t) - c_t lives in phi's space: the centroid goes through the
+        # same state encoder (phi(c_t)), so the offset is zero at the centroid and both terms train phi.
+        phi = h if img is None else torch.cat([h, img], dim=-1)
+        if self.config.use_attention_clamp:
+            acts, mask = self.list_actions[edge], self.list_mask[edge]
+            if b < self.num_edges:  # fewer rows: gather the items first, then project them
+                keys = self.key(torch.cat([self.list_features[edge], acts], dim=-1))
+            else:  # project every list once, then gather
+                keys = self.key(torch.cat([self.list_features, self.list_actions], dim=-1))[edge]
+            q = self.query(phi)
+            logits = torch.einsum("bd,bld->bl", q, keys) / (math.sqrt(q.shape[-1]) * self.config.attention_temperature)
+            w = torch.softmax(logits.masked_fill(~mask, float("-inf")), dim=-1)
+            a_prt = torch.einsum("bl,bla->ba", w, acts)
+        else:  # ablation "w/o Attention + Clamp": the list's mean action, no clamp
+            a_prt = self.list_mean[edge]
+        extra = [h - h_c] + ([] if img is None else [img]) + [a_prt]
+        a_raw = a_prt + self.residual(torch.cat(extra, dim=-1))
+        if not self.config.use_attention_clamp:
+            return a_raw, a_prt
+        lo, hi = self.list_min[edge], self.list_max[edge]
+        a = torch.maximum(torch.minimum(a_raw, hi), lo)
+        if self.training:
+            # Straight-through clamp: the forward value is clamped, the gradient passes as if unclamped,
+            # so an out-of-range a_raw is still pulled towards the demonstrated action.
+            a = a_raw + (a - a_raw).detach()
+        return a, a_prt
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+        """Behaviour-cloning loss on a training batch; each frame's active edge is looked up by its ``index``."""
+        if "index" not in batch:
+            raise KeyError("restruct's forward needs the dataset's frame 'index' to find each frame's active edge")
+        if self.frame_edge.numel() == 0:
+            raise RuntimeError(
+                "restruct was built without its training dataset (dataset_meta), so it knows no frame's active "
+                "edge; build it through lerobot-train / make_policy(cfg, ds_meta=...)"
+            )
+        idx = batch["index"].reshape(-1).long().to(self.frame_edge.device)
+        if int(idx.max()) >= self.frame_edge.numel() or int(idx.min()) < 0:
+            raise IndexError(f"frame index out of the training dataset's range 0..{self.frame_edge.numel() - 1}")
+        edge = self.frame_edge[idx]
+        if bool((edge < 0).any()):
+            raise IndexError("some frames of the batch are not in the dataset restruct replayed at construction")
+        z = self._features(batch)
+        a, a_prt = self._controller(z, self._image_embedding(batch), edge)
+        target = batch[ACTION].reshape(a.shape).to(a.dtype)
+        dist = F.mse_loss if self.config.loss == "mse" else F.l1_loss
+        loss_act = dist(a, target)
+        loss_prt = dist(a_prt, target)
+        loss = loss_act + self.config.prototype_loss_weight * loss_prt
+        with torch.no_grad():
+            mse = F.mse_loss(a, target).item()
+            mse_prt = F.mse_loss(a_prt, target).item()
+        return loss, {"loss": float(loss.item()), "mse": mse, "mse_prt": mse_prt}
+
+    def _active_edges(self, z: Tensor) -> Tensor:
+        """Advance every env's PMM state by one step and return the active edge ids ``[B]``."""
+        b = z.shape[0]
+        if self._states is None or len(self._states) != b:
+            self._states = [self.tracker.initial] * b
+            self._last_edges = [NO_EDGE] * b
+        assert self._last_edges is not None
+        z_np = z.detach().to("cpu", torch.float32).numpy()
+        edges = self._last_edges
+        for i in range(b):
+            e, self._states[i] = self.tracker.step(self._states[i], z_np[i])
+            if e != NO_EDGE:  # a state without outgoing edges holds the last edge
+                edges[i] = e
+        return torch.tensor(edges, dtype=torch.long, device=z.device)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        """One action per env as a chunk of length 1: ``[B, 1, A]`` (advances the PMM state)."""
+        return self.select_action(batch)[:, None]
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        """Track each env's PMM state, pick the active edge, and return the clamped action ``[B, A]``."""
+        z = self._features(batch)
+        edge = self._active_edges(z)
+        a, _ = self._controller(z, self._image_embedding(batch), edge)
+        return a
+
+    # -- skeleton swaps and steering --------------------------------------------------------------
+    def with_skeleton(self, skeleton: Skeleton, keep_base: bool = True) -> RestructPolicy:
+        """A new policy with ``skeleton`` and a deep copy of this policy's parameters (bit-identical).
+
+        Args:
+            skeleton: the new (e.g. steered) skeleton; its feature dimension and action dimension
+                must match this policy's.
+            keep_base: remember this policy's base (``unsteer()`` returns it).
+        """
+        skeleton.validate()
+        if skeleton.alphabet.dim != self.feature_dim or skeleton.action_dim != self.action_dim:
+            raise SkeletonError(
+                f"the new skeleton has features of {skeleton.alphabet.dim} dims and actions of "
+                f"{skeleton.action_dim}; this policy needs {self.feature_dim} and {self.action_dim}"
+            )
+        config = copy.deepcopy(self.config)
+        config.skeleton = skeleton.to_json()
+        config.skeleton_path = None
+        new = type(self)(config)
+        # strict: the parameters do not depend on the skeleton, so every key must match exactly.
+        new.load_state_dict({k: v.detach().clone() for k, v in self.state_dict().items()}, strict=True)
+        device = next(self.parameters()).device
+        new.to(device)
+        new.train(self.training)
+        if keep_base:
+            new.__dict__["_base"] = self.__dict__.get("_base") or self
+        return new
+
+    def steer(self, preference: Any, **kwargs: Any) -> RestructPolicy:
+        """Steer the policy to a preference (LTLf text, natural language, ...): see ``lerobot_restruct.steering``."""
+        from . import steering  # lazy: steering is an upper layer
+
+        return steering.steer_policy(self, preference, **kwargs)
+
+    def unsteer(self) -> RestructPolicy:
+        """The base (unsteered) policy this one was steered from, or itself when it is not steered."""
+        base = self.__dict__.get("_base")
+        return self if base is None else base

@@ -1,0 +1,299 @@
+"""RestructPolicy on a hand-made skeleton: forward, select_action, reset, ablation, clamp, save/load, errors."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+from policy_helpers import ACTION_DIM, STATE_DIM, make_skeleton, raw_obs
+
+from lerobot_restruct.configuration_restruct import RestructConfig
+from lerobot_restruct.modeling_restruct import PMMTracker, RestructPolicy, load_skeleton_from_path
+from lerobot_restruct.skeleton import Skeleton, SkeletonError
+
+torch.set_num_threads(1)
+
+
+def _config(skeleton: Skeleton | None = None, **kw) -> RestructConfig:
+    return RestructConfig(
+        skeleton=None if skeleton is None else skeleton.to_json(),
+        device="cpu",
+        input_features={"observation.state": PolicyFeature(FeatureType.STATE, (STATE_DIM,))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))},
+        encoder_hidden_dims=[32],
+        embed_dim=16,
+        residual_hidden_dims=[32],
+        attention_dim=8,
+        **kw,
+    )
+
+
+def _policy(skeleton: Skeleton | None = None, seed: int = 0, **kw) -> RestructPolicy:
+    torch.manual_seed(seed)
+    p = RestructPolicy(_config(skeleton or make_skeleton(), **kw))
+    p.eval()
+    return p
+
+
+def _obs(skeleton: Skeleton, symbols: list[str]) -> dict[str, torch.Tensor]:
+    return {"observation.state": torch.from_numpy(np.stack([raw_obs(skeleton, s) for s in symbols]))}
+
+
+@pytest.fixture(scope="module")
+def toy_dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Skeleton]:
+    """A LeRobotDataset whose frames are exactly the skeleton's representative trajectories."""
+    sk = make_skeleton()
+    root = tmp_path_factory.mktemp("toy") / "ds"
+    ds = LeRobotDataset.create(
+        "local/toy",
+        fps=10,
+        root=root,
+        use_videos=False,
+        features={
+            "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": None},
+            "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
+        },
+    )
+    mean, std = np.asarray(sk.alphabet.mean), np.asarray(sk.alphabet.std)
+    for tr in sk.trajectories:
+        for t in range(len(tr)):
+            x = (np.asarray(tr.features[t]) * std + mean).astype(np.float32)
+            ds.add_frame({"observation.state": x, "action": np.asarray(tr.actions[t], np.float32), "task": "toy"})
+        ds.save_episode()
+    ds.finalize()
+    return root, sk
+
+
+def test_select_action_shape_and_state_tracking() -> None:
+    sk = make_skeleton()
+    p = _policy(sk)
+    a = p.select_action(_obs(sk, ["a"]))
+    assert a.shape == (1, ACTION_DIM)
+    assert p.current_states == ["q0"]
+    p.select_action(_obs(sk, ["b"]))
+    assert p.current_states == ["q1"]
+    # In q1 only symbol b has an edge: an observation near c's centroid still maps to b (restricted 1-NN).
+    p.select_action(_obs(sk, ["c"]))
+    assert p.current_states == ["q1"]
+    p.reset()
+    assert p.current_states is None
+    p.select_action(_obs(sk, ["c"]))
+    assert p.current_states == ["q2"]
+
+
+def test_batched_envs_keep_independent_states() -> None:
+    sk = make_skeleton()
+    p = _policy(sk)
+    a = p.select_action(_obs(sk, ["a", "b", "c"]))
+    assert a.shape == (3, ACTION_DIM)
+    assert p.current_states == ["q0", "q1", "q2"]
+    p.select_action(_obs(sk, ["b", "b", "b"]))
+    assert p.current_states == ["q1", "q1", "q2"]
+    # Each env's action equals what a single-env policy in the same state would do.
+    single = _policy(sk)
+    single.select_action(_obs(sk, ["c"]))
+    a1 = single.select_action(_obs(sk, ["b"]))
+    batched = _policy(sk)
+    batched.select_action(_obs(sk, ["a", "b", "c"]))
+    a3 = batched.select_action(_obs(sk, ["b", "b", "b"]))
+    torch.testing.assert_close(a3[2:3], a1)
+    # A new batch size restarts every env at q0.
+    batched.select_action(_obs(sk, ["a", "a"]))
+    assert batched.current_states == ["q0", "q0"]
+
+
+def test_tracker_matches_alphabet_assign() -> None:
+    sk = make_skeleton()
+    tracker = PMMTracker(sk)
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        z = rng.normal(0, 3, STATE_DIM).astype(np.float32)
+        for q, s in enumerate(tracker.states):
+            edge, nxt = tracker.step(q, z)
+            sym = sk.alphabet.assign(z, allowed=sk.pmm.symbols_from(s))
+            e = sk.pmm.edges[edge]
+            assert (e.source, e.symbol, e.target) == (s, sym, sk.pmm.successor(s, sym))
+            assert tracker.states[nxt] == e.target
+
+
+def test_actions_stay_within_the_active_list_range() -> None:
+    sk = make_skeleton()
+    p = _policy(sk, residual_init_scale=5.0)  # a huge residual would leave the range without the clamp
+    rng = np.random.default_rng(0)
+    ranges = {e.key: np.asarray([it.action for it in e.actions]) for e in sk.pmm.edges}
+    for branch in "bc":
+        p.reset()
+        for sym in ["a", "a", branch, branch]:
+            x = raw_obs(sk, sym, rng)
+            q = p.current_states[0] if p.current_states else "q0"
+            a = p.select_action({"observation.state": torch.from_numpy(x)[None]})[0].numpy()
+            edge = next(e for e in sk.pmm.edges if e.source == q and e.target == p.current_states[0])
+            acts = ranges[edge.key]
+            assert np.all(a >= acts.min(0) - 1e-6) and np.all(a <= acts.max(0) + 1e-6)
+
+
+def test_ablation_uses_list_mean_without_clamp() -> None:
+    sk = make_skeleton()
+    p = _policy(sk, use_attention_clamp=False, residual_init_scale=0.0)
+    assert not hasattr(p, "query")
+    a = p.select_action(_obs(sk, ["b"]))[0].numpy()
+    edge = next(e for e in sk.pmm.edges if e.key == ("q0", "b", "q1"))
+    np.testing.assert_allclose(a, np.mean([it.action for it in edge.actions], 0), atol=1e-6)
+    # Without the clamp a large residual leaves the list's range.
+    big = _policy(sk, use_attention_clamp=False, residual_init_scale=5.0)
+    a = big.select_action(_obs(sk, ["b"]))[0].numpy()
+    acts = np.asarray([it.action for it in edge.actions])
+    assert np.any(a < acts.min(0)) or np.any(a > acts.max(0))
+
+
+def test_forward_loss_and_training_edges(toy_dataset: tuple[Path, Skeleton]) -> None:
+    root, sk = toy_dataset
+    meta = LeRobotDatasetMetadata("local/toy", root=root)
+    cfg = _config(sk)
+    p = RestructPolicy(cfg, dataset_stats=meta.stats, dataset_meta=meta)
+    # Each frame's active edge is the one its representative trajectory traverses.
+    expected = []
+    for tr in sk.trajectories:
+        for t in range(len(tr)):
+            key = (tr.states[t], tr.symbols[t], tr.states[t + 1])
+            expected.append([e.key for e in sk.pmm.edges].index(key))
+    assert p.frame_edge.tolist() == expected
+    ds = LeRobotDataset("local/toy", root=root)
+    batch = torch.utils.data.default_collate([ds[i] for i in range(len(ds))])
+    p.train()
+    loss, info = p.forward(batch)
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    assert set(info) >= {"loss", "mse", "mse_prt"} and all(isinstance(v, float) for v in info.values())
+    loss.backward()
+    assert all(prm.grad is not None for prm in p.parameters())
+    # A few optimiser steps reduce the loss: the controller learns.
+    opt = torch.optim.Adam(p.parameters(), lr=3e-3)
+    first = None
+    for _ in range(60):
+        opt.zero_grad()
+        loss, info = p.forward(batch)
+        first = first if first is not None else info["mse"]
+        loss.backward()
+        opt.step()
+    assert info["mse"] < first
+
+
+def test_save_load_round_trip_identical_actions(tmp_path: Path) -> None:
+    sk = make_skeleton()
+    p = _policy(sk)
+    p.save_pretrained(tmp_path / "ckpt")
+    assert (tmp_path / "ckpt" / "model.safetensors").is_file()
+    saved = json.loads((tmp_path / "ckpt" / "config.json").read_text())
+    assert saved["type"] == "restruct" and saved["skeleton"]["pmm"]["states"] == ["q0", "q1", "q2"]
+    q = RestructPolicy.from_pretrained(tmp_path / "ckpt")
+    for name, t in p.state_dict().items():
+        assert torch.equal(t, q.state_dict()[name]), name
+    seq = [["a", "b", "c"], ["b", "b", "c"], ["b", "a", "c"]]
+    for syms in seq:
+        torch.testing.assert_close(p.select_action(_obs(sk, syms)), q.select_action(_obs(sk, syms)), rtol=0, atol=0)
+    assert q.current_states == p.current_states
+
+
+def test_from_pretrained_hub_id_through_the_hub_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A hub id resolves through huggingface_hub's cache layout (offline), as LeRobot's code path does."""
+    sk = make_skeleton()
+    p = _policy(sk)
+    p.save_pretrained(tmp_path / "ckpt")
+    cache = tmp_path / "hub"
+    commit = "0" * 40
+    repo = cache / "models--someone--restruct-toy"
+    (repo / "refs").mkdir(parents=True)
+    (repo / "refs" / "main").write_text(commit)
+    shutil.copytree(tmp_path / "ckpt", repo / "snapshots" / commit)
+    monkeypatch.setattr("huggingface_hub.constants.HF_HUB_OFFLINE", True)
+    q = RestructPolicy.from_pretrained("someone/restruct-toy", cache_dir=cache)
+    torch.testing.assert_close(p.select_action(_obs(sk, ["b"])), q.select_action(_obs(sk, ["b"])), rtol=0, atol=0)
+
+
+def test_with_skeleton_keeps_parameters_bit_identical() -> None:
+    sk = make_skeleton()
+    p = _policy(sk)
+    other = sk.copy()
+    other.pmm.edges = [e for e in other.pmm.edges if e.symbol != "c"]  # e.g. a steered skeleton: branch c pruned
+    other.pmm.invalidate()
+    other.trajectories = [t for t in other.trajectories if "c" not in t.symbols]
+    q = p.with_skeleton(other)
+    assert q is not p and q.skeleton.pmm.edges != p.skeleton.pmm.edges
+    sd_p, sd_q = p.state_dict(), q.state_dict()
+    assert sd_p.keys() == sd_q.keys()
+    for k in sd_p:
+        assert torch.equal(sd_p[k], sd_q[k]) and sd_p[k].data_ptr() != sd_q[k].data_ptr(), k
+    assert q.num_edges == 3 and p.num_edges == 5
+    q.select_action(_obs(sk, ["c"]))
+    assert q.current_states == ["q0"]  # c is no longer allowed from q0
+    assert q.unsteer() is p and p.unsteer() is p
+    assert q.config.skeleton != p.config.skeleton
+
+
+def test_missing_skeleton_without_dataset_is_a_clear_error() -> None:
+    with pytest.raises(SkeletonError, match="no skeleton"):
+        RestructPolicy(_config(None))
+
+
+def test_malformed_skeleton_in_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
+    p = _policy(make_skeleton())
+    p.save_pretrained(tmp_path / "ckpt")
+    cfg_file = tmp_path / "ckpt" / "config.json"
+    data = json.loads(cfg_file.read_text())
+    data["skeleton"]["pmm"]["edges"][0]["target"] = "nowhere"
+    cfg_file.write_text(json.dumps(data))
+    with pytest.raises(SkeletonError, match="malformed.*dangling target"):
+        RestructPolicy.from_pretrained(tmp_path / "ckpt")
+    del data["skeleton"]["pmm"]
+    cfg_file.write_text(json.dumps(data))
+    with pytest.raises(SkeletonError, match="missing the field 'pmm'"):
+        RestructPolicy.from_pretrained(tmp_path / "ckpt")
+    data["skeleton"] = None
+    cfg_file.write_text(json.dumps(data))
+    with pytest.raises(SkeletonError, match="no skeleton"):
+        RestructPolicy.from_pretrained(tmp_path / "ckpt")
+
+
+def test_skeleton_path_file_and_checkpoint_folder(tmp_path: Path) -> None:
+    sk = make_skeleton()
+    sk.save(tmp_path / "sk.json")
+    p = RestructPolicy(_config(None, skeleton_path=str(tmp_path / "sk.json")))
+    assert p.config.skeleton == sk.to_json()
+    p.save_pretrained(tmp_path / "ckpt")
+    assert load_skeleton_from_path(tmp_path / "ckpt").to_json() == sk.to_json()
+    with pytest.raises(SkeletonError, match="does not exist"):
+        load_skeleton_from_path(tmp_path / "nope.json")
+
+
+def test_feature_dim_mismatch_is_a_clear_error() -> None:
+    sk = make_skeleton()
+    cfg = _config(sk)
+    cfg.input_features = {"observation.state": PolicyFeature(FeatureType.STATE, (STATE_DIM + 1,))}
+    with pytest.raises(SkeletonError, match="dims"):
+        RestructPolicy(cfg)
+
+
+def test_lerobot_generic_policy_checks() -> None:
+    """What LeRobot checks of its own policies: factory lookup, processors, config round trip, n_action_steps."""
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+    sk = make_skeleton()
+    assert get_policy_class("restruct") is RestructPolicy
+    cfg = _config(sk)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=None)
+    p = _policy(sk)
+    obs = {"observation.state": torch.from_numpy(raw_obs(sk, "b"))}  # unbatched: the processor adds B
+    a = post(p.select_action(pre(obs)))
+    assert a.shape == (1, ACTION_DIM)
+    chunk = _policy(sk).predict_action_chunk(_obs(sk, ["b"]))
+    assert chunk.shape == (1, 1, ACTION_DIM)
+    assert math.isclose(cfg.get_optimizer_preset().lr, cfg.optimizer_lr)
+    with pytest.raises(ValueError, match="n_action_steps"):
+        _config(sk, n_action_steps=2)
