@@ -95,19 +95,29 @@ def copy_processor_files(src: Path, dst: Path) -> list[str]:
 
 
 def write_pictures(result: Any, out: Path) -> list[str]:
-    """``base_skeleton.png``, ``dfa.png``, ``steered_skeleton.png`` (and their ``.dot``) into ``out``."""
-    from lerobot_restruct.skeleton import dfa_picture, pmm_to_dot, render
+    """``base_skeleton.png``, ``dfa.png``, ``steered_skeleton.png`` into ``out``.
+
+    Without Graphviz the DOT sources are written instead (with a warning): the checkpoint
+    itself does not depend on the pictures.
+    """
+    from lerobot_restruct.skeleton import GraphvizError, dfa_picture, pmm_to_dot, skeleton_picture
 
     written = []
-    jobs = [
-        ("base_skeleton", pmm_to_dot(result.base_skeleton.pmm)),
-        ("dfa", dfa_picture(result.dfa)),
-        ("steered_skeleton", pmm_to_dot(result.skeleton.pmm)),
-    ]
-    for name, dot in jobs:
-        (out / f"{name}.dot").write_text(dot)
-        render(dot, out / f"{name}.png")
-        written.append(f"{name}.png")
+    try:
+        skeleton_picture(result.base_skeleton, out / "base_skeleton.png", title="base skeleton")
+        dfa_picture(result.dfa, out / "dfa.png")
+        skeleton_picture(result.skeleton, out / "steered_skeleton.png", title=f"steered: {result.formula_text}")
+        written = ["base_skeleton.png", "dfa.png", "steered_skeleton.png"]
+    except GraphvizError as e:
+        print(f"warning: pictures not drawn ({e}); writing the DOT sources instead", file=sys.stderr)
+        for name in written:
+            (out / name).unlink(missing_ok=True)
+        written = []
+        for name, sk in (("base_skeleton", result.base_skeleton), ("steered_skeleton", result.skeleton)):
+            (out / f"{name}.dot").write_text(pmm_to_dot(sk.pmm, sk.alphabet, sk.label_table))
+            written.append(f"{name}.dot")
+        (out / "dfa.dot").write_text(result.dfa.to_dot())
+        written.append("dfa.dot")
     return written
 
 

@@ -12,12 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-try:
-    from lerobot_restruct.skeleton import SteeringError
-except ImportError:  # pragma: no cover - only until the skeleton layer's replay module defines it
-
-    class SteeringError(ValueError):  # type: ignore[no-redef]
-        """Steering failed; nothing was changed. The message says why and what to do."""
+from lerobot_restruct.skeleton.errors import SteeringError
 
 
 class PreferenceError(SteeringError):

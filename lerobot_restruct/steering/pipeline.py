@@ -23,7 +23,8 @@ from lerobot_restruct.logic import (
     parse,
     to_string,
 )
-from lerobot_restruct.skeleton import Skeleton, product_without_replay, replay
+from lerobot_restruct.skeleton import ReplayResult, Skeleton, SkeletonError, product_without_replay
+from lerobot_restruct.skeleton import replay as replay_skeleton
 
 from .errors import PreferenceError, SteeringError
 from .grounding import GroundingReport, ground_labels, known_labels
@@ -55,7 +56,7 @@ class SteerResult:
     formula: Any
     formula_text: str
     dfa: DFA
-    replay_result: Any
+    replay_result: ReplayResult
     syntax: str
     base_skeleton: Skeleton
     grounding: GroundingReport | None = None
@@ -75,9 +76,11 @@ class SteerResult:
             )
             lines.append(f"VLM formula: {self.translation.formula_text}")
         lines.append(f"DFA: {self.dfa.num_states} states over {len(self.dfa.alphabet)} letters")
+        base_pmm, pmm = self.base_skeleton.pmm, r.skeleton.pmm
         lines.append(
-            f"product: {len(r.skeleton.pmm.states)} states, {len(r.skeleton.pmm.edges)} edges "
-            f"(base: {len(self.base_skeleton.pmm.states)} states, {len(self.base_skeleton.pmm.edges)} edges)"
+            f"product: {r.product_states} states, {r.product_edges} edges "
+            f"(base skeleton {len(base_pmm.states)} states / {len(base_pmm.edges)} edges; "
+            f"steered after {r.mode} replay {len(pmm.states)} states / {len(pmm.edges)} edges)"
         )
         lines.append(f"representative trajectories: {len(r.accepted)} accepted, {len(r.rejected)} rejected")
         for item in r.rejected:
@@ -213,18 +216,20 @@ def steer_skeleton(
         raise PreferenceError(f"the formula {to_string(formula)!r} cannot be compiled over {letters}: {e}") from e
     timings["dfa"] = 1e3 * (time.perf_counter() - t1)
     t1 = time.perf_counter()
-    if replay == "none":
-        result = product_without_replay(base, dfa)
-    else:
-        result = _replay(base, dfa, replay)
+    try:
+        result = product_without_replay(base, dfa) if replay == "none" else replay_skeleton(base, dfa, mode=replay)
+    except SkeletonError as e:
+        # A skeleton the product cannot read (e.g. a symbol missing from the DFA's alphabet).
+        raise SteeringError(f"the skeleton cannot be steered by {to_string(formula)!r}: {e}") from e
     timings["product+replay"] = 1e3 * (time.perf_counter() - t1)
     steered = result.skeleton
     if steered is base or steered is skeleton:
         raise SteeringError("internal error: the skeleton layer returned the base skeleton object itself")
-    # Provenance in the steered skeleton (a fresh object, so the base's meta is untouched).
-    history = list(base.meta.get("steering", []))
-    history.append({"preference": preference, "syntax": resolved, "formula": to_string(formula), "replay": replay})
-    steered.meta = {**steered.meta, "steering": history}
+    # Provenance: the skeleton layer appended a record of this steering to the (fresh, deep-copied)
+    # meta of the steered skeleton; add what only this layer knows.
+    history = steered.meta.get("steering")
+    if isinstance(history, list) and history and isinstance(history[-1], dict):
+        history[-1].update(preference=preference, syntax=resolved, formula_over_clusters=to_string(formula))
     timings["total"] = 1e3 * (time.perf_counter() - t0)
     return SteerResult(
         skeleton=steered,
@@ -238,10 +243,6 @@ def steer_skeleton(
         translation=translation,
         timings=timings,
     )
-
-
-def _replay(skeleton: Skeleton, dfa: DFA, mode: str) -> Any:
-    return replay(skeleton, dfa, mode=mode)
 
 
 def base_skeleton_of(policy: Any) -> Skeleton:

@@ -32,7 +32,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from lerobot_restruct.skeleton import Skeleton
+from lerobot_restruct.skeleton import Skeleton, SkeletonError, assignment_from_representatives, refine_cluster
 
 from .errors import TranslatorError
 
@@ -667,8 +667,6 @@ class VLMTranslator:
         Raises:
             TranslatorError: the endpoint failed or kept answering invalidly; nothing was changed.
         """
-        from lerobot_restruct.skeleton import assignment_from_representatives, refine_cluster
-
         if not preference.strip():
             raise TranslatorError("the preference is empty; describe the wanted behaviour in words", query="input")
         transcript: list[tuple[str, str]] = []
@@ -683,9 +681,22 @@ class VLMTranslator:
         refined = skeleton
         if refinement is not None:
             rep = next(r for r in reps if r.symbol == refinement.symbol)
-            groups_rows = [[rep.rows[i - 1] for i in g] for g in refinement.groups]
-            assignment = assignment_from_representatives(skeleton, refinement.symbol, groups_rows)
-            refined = refine_cluster(skeleton, refinement.symbol, assignment)
+            group_of = {i: k for k, g in enumerate(refinement.groups, start=1) for i in g}
+            rep_groups = [group_of[i] for i in range(1, len(rep.rows) + 1)]
+            try:
+                # The VLM labelled N representatives; their nearest-representative groups split all members.
+                assignment = assignment_from_representatives(skeleton.alphabet, refinement.symbol, rep.rows, rep_groups)
+                refined = refine_cluster(
+                    skeleton, refinement.symbol, assignment, num_subclusters=len(refinement.groups)
+                )
+            except SkeletonError as e:
+                raise TranslatorError(
+                    f"the VLM's split of cluster {refinement.symbol} into {len(refinement.groups)} sub-clusters "
+                    f"(images {refinement.groups}) cannot be applied: {e}",
+                    query="cluster refinement",
+                    tries=tries1,
+                    answers=[a for q, a in transcript if q == "cluster refinement"],
+                ) from e
             reps = self._representatives(refined)
         symbols = list(refined.alphabet.symbols)
         formula, tries2 = self._ask(
