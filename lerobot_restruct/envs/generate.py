@@ -1,0 +1,422 @@
+"""``lerobot-restruct generate``: write scripted demonstrations of a task as a LeRobotDataset v3.
+
+Features of the dataset:
+
+* ``observation.state`` (float32, the env's ``agent_pos``), ``observation.environment_state``
+  (float32, object poses), optionally ``observation.image`` (dtype ``image``: stored in parquet, so the
+  round trip needs no video decoder);
+* ``action`` (float32, the expert's action, in [-1, 1]);
+* ``labels`` (float32 multi-hot over ``TaskSpec.labels``, ``names`` = the labels): the ground-truth
+  task labels of each frame. Not an ``observation.*`` key, so LeRobot policies do not take it as input;
+* ``expert_mode`` (int64, index into ``TaskSpec.modes``), for analysis;
+* the task string (``TaskSpec.description``) of every frame.
+
+Only successful demonstrations are kept (a failed one is replaced by the next seed, counted in the
+summary). Everything is written into a temporary sibling folder that is renamed into place at the
+end, so an interrupted run leaves no half-written dataset. Given the same arguments the output is
+identical (episode ``i`` uses seeds derived from ``(seed, i)``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .registry import TaskSpec, get_task, make_env, make_expert
+
+DEFAULT_NOISE = 0.1
+MAX_ATTEMPTS_FACTOR = 3  # give up when this many times the requested episodes failed
+
+
+def state_names(spec: TaskSpec) -> list[str]:
+    """Names of the ``observation.state`` components."""
+    yaw = ["sin_yaw", "cos_yaw"] if spec.state_dim == 9 else []
+    return ["x", "y", "z", *yaw, "opening", "vx", "vy", "vz"]
+
+
+def action_names(spec: TaskSpec) -> list[str]:
+    """Names of the action components."""
+    return ["dx", "dy", "dz", *(["dyaw"] if spec.action_dim == 5 else []), "grip"]
+
+
+def dataset_features(spec: TaskSpec, pixels: bool, image_size: tuple[int, int]) -> dict[str, dict[str, Any]]:
+    """The LeRobotDataset feature spec of a task's demonstrations."""
+    env_names = list(getattr(spec.env_class, "env_state_names", []) or []) or [
+        f"e{i}" for i in range(spec.env_state_dim)
+    ]
+    feats: dict[str, dict[str, Any]] = {
+        "observation.state": {"dtype": "float32", "shape": (spec.state_dim,), "names": state_names(spec)},
+        "observation.environment_state": {"dtype": "float32", "shape": (spec.env_state_dim,), "names": env_names},
+        "action": {"dtype": "float32", "shape": (spec.action_dim,), "names": action_names(spec)},
+        "labels": {"dtype": "float32", "shape": (len(spec.labels),), "names": list(spec.labels)},
+        "expert_mode": {"dtype": "int64", "shape": (1,), "names": None},
+    }
+    if pixels:
+        feats["observation.image"] = {
+            "dtype": "image",
+            "shape": (image_size[0], image_size[1], 3),
+            "names": ["height", "width", "channels"],
+        }
+    return feats
+
+
+def labels_to_multihot(labels: Sequence[str] | frozenset[str], names: Sequence[str]) -> np.ndarray:
+    """Multi-hot float32 vector of ``labels`` over ``names``."""
+    present = set(labels)
+    return np.array([1.0 if n in present else 0.0 for n in names], dtype=np.float32)
+
+
+def multihot_to_labels(vec: np.ndarray, names: Sequence[str]) -> frozenset[str]:
+    """Inverse of :func:`labels_to_multihot`."""
+    return frozenset(n for n, v in zip(names, np.asarray(vec).reshape(-1), strict=True) if v > 0.5)
+
+
+def mode_schedule(
+    spec: TaskSpec, episodes: int, modes: Sequence[str] | Mapping[str, float] | None, rng: np.random.Generator
+) -> list[str]:
+    """The mode of each episode: exact shares of the requested mix, in a seeded random order.
+
+    ``modes`` is ``None`` (all modes, equally often), a list of mode names (those, equally often) or a
+    mapping mode -> weight. Counts are allocated by largest remainder, so 10 episodes of a 50/50 mix are
+    exactly 5 + 5.
+    """
+    if modes is None:
+        weights = {m: 1.0 for m in spec.modes}
+    elif isinstance(modes, Mapping):
+        weights = {str(m): float(w) for m, w in modes.items()}
+    else:
+        weights = {str(m): 1.0 for m in modes}
+    bad = [m for m in weights if m not in spec.modes]
+    if bad:
+        raise ValueError(f"task {spec.name!r} has no mode(s) {bad}; valid modes: {spec.modes}")
+    if not weights or any(w < 0 for w in weights.values()) or sum(weights.values()) <= 0:
+        raise ValueError(f"mode weights must be non-negative with a positive sum, got {weights}")
+    total = sum(weights.values())
+    exact = {m: episodes * w / total for m, w in weights.items()}
+    counts = {m: int(np.floor(x)) for m, x in exact.items()}
+    rest = episodes - sum(counts.values())
+    for m in sorted(exact, key=lambda m: (-(exact[m] - counts[m]), spec.modes.index(m)))[:rest]:
+        counts[m] += 1
+    schedule = [m for m in spec.modes if m in counts for _ in range(counts[m])]
+    rng.shuffle(schedule)
+    return schedule
+
+
+def rollout_expert(spec: TaskSpec, env: Any, mode: str, seed: int, noise: float) -> dict[str, Any]:
+    """One expert episode: per-step observations, actions and labels, and whether it succeeded.
+
+    The stored frame ``t`` pairs the observation and labels *before* action ``t``.
+    """
+    obs, info = env.reset(seed=seed)
+    expert = make_expert(spec, env, mode, np.random.default_rng([seed, 7]), noise)
+    frames: list[dict[str, Any]] = []
+    success = False
+    for _ in range(env.unwrapped._max_episode_steps):
+        action = expert.act(obs, info)
+        frames.append({"obs": obs, "labels": info["labels"], "action": action})
+        obs, _, terminated, truncated, info = env.step(action)
+        success = success or bool(info["is_success"])
+        if terminated or truncated:
+            break
+    return {"frames": frames, "success": success, "final_labels": info["labels"]}
+
+
+def generate_dataset(
+    task: str,
+    episodes: int,
+    root: str | Path,
+    seed: int = 0,
+    pixels: bool = False,
+    modes: Sequence[str] | Mapping[str, float] | None = None,
+    noise: float = DEFAULT_NOISE,
+    repo_id: str | None = None,
+    image_size: tuple[int, int] = (96, 96),
+    progress: bool = True,
+) -> Path:
+    """Generate ``episodes`` successful expert demonstrations of ``task`` into a new dataset at ``root``.
+
+    Args:
+        task: task name (see ``lerobot_restruct.envs.TASKS``).
+        episodes: number of demonstrations.
+        root: dataset folder; must not exist or be empty.
+        seed: base seed (deterministic output for a given seed).
+        pixels: also store camera images as ``observation.image``.
+        modes: mode mix (see :func:`mode_schedule`); default every mode equally often.
+        noise: standard deviation of the expert's action noise.
+        repo_id: dataset repo id; default ``local/<task>``.
+        image_size: (height, width) of stored images.
+        progress: show a progress bar.
+
+    Returns:
+        The dataset root.
+    """
+    import datasets
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tqdm import tqdm
+
+    datasets.disable_progress_bars()  # one bar per saved episode would drown ours
+
+    spec = get_task(task)
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if noise < 0:
+        raise ValueError(f"noise must be >= 0, got {noise}")
+    root = Path(root).expanduser().resolve()
+    if root.exists() and (not root.is_dir() or any(root.iterdir())):
+        raise FileExistsError(f"dataset root {root} exists and is not empty; choose a new --root or remove it first")
+    schedule = mode_schedule(spec, episodes, modes, np.random.default_rng([seed, 1]))
+    repo_id = repo_id or f"local/{task}"
+    tmp = root.parent / f".{root.name}.tmp-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    root.parent.mkdir(parents=True, exist_ok=True)
+    env = make_env(task, pixels=pixels, image_size=image_size)
+    failures = 0
+    try:
+        ds = LeRobotDataset.create(
+            repo_id=repo_id,
+            fps=spec.fps,
+            features=dataset_features(spec, pixels, image_size),
+            root=tmp,
+            robot_type="mocap_parallel_gripper",
+            use_videos=False,
+        )
+        attempt = 0
+        bar = tqdm(total=episodes, desc=f"generate {task}", unit="demo", disable=not progress)
+        for i, mode in enumerate(schedule):
+            while True:
+                # Seeds derived from (seed, episode, attempt): a failed attempt does not shift later episodes.
+                ep_seed = int(np.random.default_rng([seed, i, attempt]).integers(0, 2**31 - 1))
+                result = rollout_expert(spec, env, mode, ep_seed, noise)
+                if result["success"]:
+                    attempt = 0
+                    break
+                failures += 1
+                attempt += 1
+                if failures > MAX_ATTEMPTS_FACTOR * episodes:
+                    raise RuntimeError(
+                        f"the {task} expert failed {failures} times (mode {mode!r}, noise {noise}); "
+                        "lower --noise or check the task"
+                    )
+            mode_idx = np.array([spec.mode_index(mode)], dtype=np.int64)
+            for fr in result["frames"]:
+                frame = {
+                    "observation.state": fr["obs"]["agent_pos"],
+                    "observation.environment_state": fr["obs"]["environment_state"],
+                    "action": np.asarray(fr["action"], dtype=np.float32),
+                    "labels": labels_to_multihot(fr["labels"], spec.labels),
+                    "expert_mode": mode_idx,
+                    "task": spec.description,
+                }
+                if pixels:
+                    frame["observation.image"] = fr["obs"]["pixels"]
+                ds.add_frame(frame)
+            ds.save_episode()
+            bar.update(1)
+        bar.close()
+        ds.finalize()
+        env.close()
+        if root.exists():  # an empty folder: replace it
+            root.rmdir()
+        os.replace(tmp, root)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if progress and failures:
+        print(f"generate {task}: {failures} failed expert attempt(s) were replaced", file=sys.stderr)
+    return root
+
+
+@dataclass
+class EpisodeArrays:
+    """One stored demonstration as numpy arrays (what skeleton extraction consumes).
+
+    Attributes:
+        episode_index: the dataset's episode index.
+        frame_index: ``(T,)`` frame index within the episode.
+        state: ``(T, state_dim)`` ``observation.state``.
+        env_state: ``(T, env_state_dim)`` ``observation.environment_state``.
+        action: ``(T, action_dim)``.
+        labels: per-frame ground-truth label sets.
+        expert_mode: ``(T,)`` mode index, or ``None`` if the dataset has none.
+        image: ``(T, H, W, 3)`` uint8, or ``None``.
+    """
+
+    episode_index: int
+    frame_index: np.ndarray
+    state: np.ndarray
+    env_state: np.ndarray
+    action: np.ndarray
+    labels: list[frozenset[str]]
+    expert_mode: np.ndarray | None = None
+    image: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.frame_index)
+
+    # Aliases in the shape of ``lerobot_restruct.skeleton.episodes.EpisodeArrays`` (duck typing).
+    @property
+    def observations(self) -> np.ndarray:
+        """``[state, env_state]`` concatenated per step, float32."""
+        return np.concatenate([self.state, self.env_state], axis=1).astype(np.float32)
+
+    @property
+    def actions(self) -> np.ndarray:
+        """Alias of :attr:`action`."""
+        return self.action
+
+    @property
+    def images(self) -> np.ndarray | None:
+        """Alias of :attr:`image`."""
+        return self.image
+
+    @property
+    def mode(self) -> int | None:
+        """The episode's expert mode index (constant over the episode), or ``None``."""
+        return None if self.expert_mode is None or len(self.expert_mode) == 0 else int(self.expert_mode[0])
+
+
+def load_episodes(root: str | Path, repo_id: str | None = None, with_images: bool = True) -> list[EpisodeArrays]:
+    """Read a dataset written by :func:`generate_dataset` into per-episode arrays.
+
+    Reads the parquet files directly (fast; no torch, no decoding beyond images). Label names come from
+    the ``labels`` feature's ``names`` in ``meta/info.json``.
+
+    Args:
+        root: dataset root.
+        repo_id: unused except in error messages (the folder is read as is).
+        with_images: decode ``observation.image`` if present.
+    """
+    import io
+    import json
+
+    import pyarrow.parquet as pq
+
+    root = Path(root).expanduser()
+    info_path = root / "meta" / "info.json"
+    if not info_path.is_file():
+        raise FileNotFoundError(
+            f"{root} is not a LeRobotDataset (no meta/info.json){f' for {repo_id}' if repo_id else ''}; "
+            "generate one with `lerobot-restruct generate`"
+        )
+    info = json.loads(info_path.read_text())
+    feats = info["features"]
+    for key in ("observation.state", "action"):
+        if key not in feats:
+            raise ValueError(f"{root}: dataset has no {key!r} feature; found {sorted(feats)}")
+    label_names = list(feats["labels"]["names"]) if "labels" in feats else []
+    files = sorted((root / "data").rglob("*.parquet"))
+    if not files:
+        raise FileNotFoundError(f"{root}: no parquet files under data/")
+    table = pq.ParquetDataset(files).read().to_pandas() if len(files) > 1 else pq.read_table(files[0]).to_pandas()
+    table = table.sort_values(["episode_index", "frame_index"], kind="stable")
+
+    def stack(col: str, n: int | None = None) -> np.ndarray:
+        return np.stack(table[col].to_numpy()).astype(np.float32) if col in table else np.zeros((len(table), n or 0))
+
+    state = stack("observation.state")
+    env_state = stack("observation.environment_state", 0)
+    action = stack("action")
+    labels_arr = stack("labels", len(label_names)) if "labels" in table else None
+    modes = np.stack(table["expert_mode"].to_numpy()).reshape(-1).astype(np.int64) if "expert_mode" in table else None
+    images = None
+    if with_images and "observation.image" in table:
+        from PIL import Image
+
+        images = np.stack(
+            [np.asarray(Image.open(io.BytesIO(v["bytes"])).convert("RGB")) for v in table["observation.image"]]
+        )
+    ep_idx = table["episode_index"].to_numpy()
+    fr_idx = table["frame_index"].to_numpy()
+    out: list[EpisodeArrays] = []
+    for e in np.unique(ep_idx):
+        sel = np.nonzero(ep_idx == e)[0]
+        labels = (
+            [multihot_to_labels(labels_arr[j], label_names) for j in sel]
+            if labels_arr is not None
+            else [frozenset() for _ in sel]
+        )
+        out.append(
+            EpisodeArrays(
+                episode_index=int(e),
+                frame_index=fr_idx[sel].astype(np.int64),
+                state=state[sel],
+                env_state=env_state[sel],
+                action=action[sel],
+                labels=labels,
+                expert_mode=None if modes is None else modes[sel],
+                image=None if images is None else images[sel],
+            )
+        )
+    return out
+
+
+def _parse_modes(items: list[str] | None) -> list[str] | dict[str, float] | None:
+    if not items:
+        return None
+    if any("=" in it for it in items):
+        out: dict[str, float] = {}
+        for it in items:
+            name, sep, w = it.partition("=")
+            try:
+                out[name] = float(w) if sep else 1.0
+            except ValueError as e:
+                raise SystemExit(f"--modes: bad weight in {it!r}; use NAME or NAME=WEIGHT") from e
+        return out
+    return items
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI: ``lerobot-restruct generate --task T --episodes N --root DIR [--seed S] [--pixels] [--modes ...]``."""
+    from .registry import TASKS
+
+    p = argparse.ArgumentParser(prog="lerobot-restruct generate", description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", required=True, help=f"one of {sorted(TASKS)}")
+    p.add_argument("--episodes", type=int, required=True, help="number of successful demonstrations")
+    p.add_argument("--root", required=True, help="dataset folder to create (must not exist or be empty)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--pixels", action="store_true", help="also store camera images (observation.image)")
+    p.add_argument("--image-size", type=int, nargs=2, default=(96, 96), metavar=("H", "W"))
+    p.add_argument(
+        "--modes",
+        nargs="+",
+        default=None,
+        help="modes to demonstrate, equally often (NAME ...), or a weighted mix (NAME=W ...)",
+    )
+    p.add_argument("--noise", type=float, default=DEFAULT_NOISE, help="expert action noise (std)")
+    p.add_argument("--repo-id", default=None, help="dataset repo id (default local/<task>)")
+    args = p.parse_args(argv)
+    if args.task not in TASKS:
+        print(f"lerobot-restruct generate: unknown task {args.task!r}; valid tasks: {sorted(TASKS)}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    try:
+        root = generate_dataset(
+            args.task,
+            args.episodes,
+            args.root,
+            seed=args.seed,
+            pixels=args.pixels,
+            modes=_parse_modes(args.modes),
+            noise=args.noise,
+            repo_id=args.repo_id,
+            image_size=tuple(args.image_size),
+        )
+    except (FileExistsError, ValueError, KeyError) as e:
+        print(f"lerobot-restruct generate: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.episodes} {args.task} demonstrations to {root} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
