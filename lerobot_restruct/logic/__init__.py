@@ -1,5 +1,71 @@
 """LTLf formulas, their finite-trace semantics, and DFA compilation. Pure Python, no torch."""
 
+from .ast import (
+    FALSE,
+    TRUE,
+    Always,
+    And,
+    Atom,
+    Binary,
+    Bottom,
+    Eventually,
+    Formula,
+    Iff,
+    Implies,
+    Next,
+    Not,
+    Or,
+    Release,
+    Top,
+    Unary,
+    Until,
+    WeakNext,
+    WeakUntil,
+    atoms,
+    depth,
+    size,
+    to_string,
+)
+from .compile import compile_dfa, spot_available, to_spot_syntax
 from .dfa import DFA, DFAError
+from .errors import LTLfParseError, UnknownPropositionError
+from .parser import looks_like_vlm, parse
+from .semantics import empty_trace_value, evaluate
 
-__all__ = ["DFA", "DFAError"]
+__all__ = [
+    "DFA",
+    "DFAError",
+    "FALSE",
+    "TRUE",
+    "Always",
+    "And",
+    "Atom",
+    "Binary",
+    "Bottom",
+    "Eventually",
+    "Formula",
+    "Iff",
+    "Implies",
+    "LTLfParseError",
+    "Next",
+    "Not",
+    "Or",
+    "Release",
+    "Top",
+    "Unary",
+    "UnknownPropositionError",
+    "Until",
+    "WeakNext",
+    "WeakUntil",
+    "atoms",
+    "compile_dfa",
+    "depth",
+    "empty_trace_value",
+    "evaluate",
+    "looks_like_vlm",
+    "parse",
+    "size",
+    "spot_available",
+    "to_spot_syntax",
+    "to_string",
+]

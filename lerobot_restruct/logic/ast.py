@@ -1,0 +1,252 @@
+"""One immutable AST for LTLf formulas, shared by both surface syntaxes.
+
+Nodes are frozen dataclasses, so formulas are hashable values: two formulas are
+equal iff they have the same tree. ``to_string`` prints a fully parenthesised
+form that ``parse`` reads back to the same tree, in the standard syntax
+(``G(c1 -> (F c2))``) or in the paper's VLM syntax (``G(c1_to_F_c2)``).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Literal
+
+Syntax = Literal["standard", "vlm"]
+
+IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+# Words that are operators, so they cannot be proposition names in that syntax.
+STANDARD_KEYWORDS = frozenset({"X", "WX", "F", "G", "U", "R", "W", "true", "false"})
+VLM_PREFIX = frozenset({"not", "G", "F", "X", "WX"})
+VLM_INFIX = frozenset({"U", "R", "W", "to", "and", "or", "iff"})
+VLM_KEYWORDS = VLM_PREFIX | VLM_INFIX | {"true", "false"}
+
+
+@dataclass(frozen=True)
+class Formula:
+    """Base class of all LTLf AST nodes (never instantiated itself)."""
+
+    def __str__(self) -> str:
+        return to_string(self)
+
+
+@dataclass(frozen=True)
+class Atom(Formula):
+    """An atomic proposition: a cluster (``c3``, ``c3_1``) or a task label (``red_on_green``)."""
+
+    name: str
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not IDENTIFIER.fullmatch(self.name):
+            raise ValueError(
+                f"proposition name {self.name!r} is not an identifier; use letters, digits and '_' "
+                "(not starting with a digit)"
+            )
+
+
+@dataclass(frozen=True)
+class Top(Formula):
+    """``true``: holds at every position."""
+
+
+@dataclass(frozen=True)
+class Bottom(Formula):
+    """``false``: holds nowhere."""
+
+
+@dataclass(frozen=True)
+class Unary(Formula):
+    """A node with one operand (base class)."""
+
+    operand: Formula
+
+
+@dataclass(frozen=True)
+class Binary(Formula):
+    """A node with two operands (base class)."""
+
+    left: Formula
+    right: Formula
+
+
+@dataclass(frozen=True)
+class Not(Unary):
+    """``!f``."""
+
+
+@dataclass(frozen=True)
+class Next(Unary):
+    """``X f`` (strong next): a next position exists and ``f`` holds there."""
+
+
+@dataclass(frozen=True)
+class WeakNext(Unary):
+    """``WX f`` (weak next): if a next position exists, ``f`` holds there."""
+
+
+@dataclass(frozen=True)
+class Eventually(Unary):
+    """``F f``: ``f`` holds now or at some later position."""
+
+
+@dataclass(frozen=True)
+class Always(Unary):
+    """``G f``: ``f`` holds now and at every later position."""
+
+
+@dataclass(frozen=True)
+class And(Binary):
+    """``l & r``."""
+
+
+@dataclass(frozen=True)
+class Or(Binary):
+    """``l | r``."""
+
+
+@dataclass(frozen=True)
+class Implies(Binary):
+    """``l -> r``."""
+
+
+@dataclass(frozen=True)
+class Iff(Binary):
+    """``l <-> r``."""
+
+
+@dataclass(frozen=True)
+class Until(Binary):
+    """``l U r`` (strong until): ``r`` holds eventually and ``l`` holds until then."""
+
+
+@dataclass(frozen=True)
+class Release(Binary):
+    """``l R r``: ``r`` holds up to and including the first position where ``l`` holds, or forever."""
+
+
+@dataclass(frozen=True)
+class WeakUntil(Binary):
+    """``l W r``: ``l U r``, or ``l`` holds forever (``(l U r) | G l``)."""
+
+
+TRUE = Top()
+FALSE = Bottom()
+
+# Surface forms per syntax: (standard, vlm).
+_UNARY_OPS: dict[type, tuple[str, str]] = {
+    Not: ("!", "not"),
+    Next: ("X", "X"),
+    WeakNext: ("WX", "WX"),
+    Eventually: ("F", "F"),
+    Always: ("G", "G"),
+}
+_BINARY_OPS: dict[type, tuple[str, str]] = {
+    And: ("&", "and"),
+    Or: ("|", "or"),
+    Implies: ("->", "to"),
+    Iff: ("<->", "iff"),
+    Until: ("U", "U"),
+    Release: ("R", "R"),
+    WeakUntil: ("W", "W"),
+}
+
+
+def _subformulas_postorder(f: Formula) -> list[Formula]:
+    """All nodes, children before parents, without recursion (parsed formulas may be deep)."""
+    out: list[Formula] = []
+    stack: list[tuple[Formula, bool]] = [(f, False)]
+    while stack:
+        node, done = stack.pop()
+        if done:
+            out.append(node)
+            continue
+        stack.append((node, True))
+        if isinstance(node, Binary):
+            stack.append((node.right, False))
+            stack.append((node.left, False))
+        elif isinstance(node, Unary):
+            stack.append((node.operand, False))
+    return out
+
+
+def atoms(f: Formula) -> frozenset[str]:
+    """The names of the atomic propositions occurring in ``f``."""
+    return frozenset(n.name for n in _subformulas_postorder(f) if isinstance(n, Atom))
+
+
+def size(f: Formula) -> int:
+    """The number of operators in ``f`` (atoms and constants count 0)."""
+    return sum(1 for n in _subformulas_postorder(f) if isinstance(n, Unary | Binary))
+
+
+def depth(f: Formula) -> int:
+    """The nesting depth of operators (an atom has depth 0)."""
+    d: dict[int, int] = {}
+    for n in _subformulas_postorder(f):
+        if isinstance(n, Binary):
+            d[id(n)] = 1 + max(d[id(n.left)], d[id(n.right)])
+        elif isinstance(n, Unary):
+            d[id(n)] = 1 + d[id(n.operand)]
+        else:
+            d[id(n)] = 0
+    return d[id(f)]
+
+
+def _check_atom(name: str, syntax: Syntax) -> None:
+    if syntax == "standard":
+        if name in STANDARD_KEYWORDS:
+            raise ValueError(f"proposition {name!r} is a keyword of the standard syntax and cannot be printed in it")
+        return
+    parts = name.split("_")
+    if any(p == "" for p in parts) or any(p in VLM_KEYWORDS for p in parts):
+        raise ValueError(
+            f"proposition {name!r} cannot be printed in the VLM syntax: its '_'-separated parts must be non-empty "
+            f"and none may be an operator word ({', '.join(sorted(VLM_KEYWORDS))}); use the standard syntax"
+        )
+
+
+def to_string(f: Formula, syntax: Syntax = "standard") -> str:
+    """Print ``f`` fully parenthesised, so that ``parse(to_string(f, syntax), syntax) == f``.
+
+    Every operand that is not an atom or a constant is put in parentheses, so the
+    output never depends on operator precedence. Raises ``ValueError`` when a
+    proposition name cannot be written in ``syntax`` (a keyword, or in the VLM
+    syntax a name with an operator word between its underscores).
+    """
+    if syntax not in ("standard", "vlm"):
+        raise ValueError(f"syntax must be 'standard' or 'vlm', got {syntax!r}")
+    vlm = syntax == "vlm"
+    text: dict[int, str] = {}
+    simple: dict[int, bool] = {}
+    for n in _subformulas_postorder(f):
+        key = id(n)
+        simple[key] = True
+        if isinstance(n, Atom):
+            _check_atom(n.name, syntax)
+            text[key] = n.name
+        elif isinstance(n, Top):
+            text[key] = "true"
+        elif isinstance(n, Bottom):
+            text[key] = "false"
+        elif isinstance(n, Unary):
+            op = _UNARY_OPS[type(n)][vlm]
+            sub, sub_simple = text[id(n.operand)], simple[id(n.operand)]
+            if vlm:
+                text[key] = f"{op}_{sub}" if sub_simple else f"{op}({sub})"
+            elif sub_simple:
+                text[key] = f"{op}{sub}" if op == "!" else f"{op} {sub}"
+            else:
+                text[key] = f"{op}({sub})"
+            simple[key] = False
+        elif isinstance(n, Binary):
+            op = _BINARY_OPS[type(n)][vlm]
+            parts = []
+            for child in (n.left, n.right):
+                s = text[id(child)]
+                parts.append(s if simple[id(child)] else f"({s})")
+            text[key] = f"{parts[0]}_{op}_{parts[1]}" if vlm else f"{parts[0]} {op} {parts[1]}"
+            simple[key] = False
+        else:
+            raise TypeError(f"not an LTLf formula node: {n!r}")
+    return text[id(f)]

@@ -1,0 +1,400 @@
+"""Parse LTLf formulas in the standard syntax or in the paper's VLM syntax, into one AST.
+
+Standard syntax (as in Spot / ltlf2dfa):
+    atoms       identifiers ``[A-Za-z_][A-Za-z0-9_]*`` that are not keywords
+    constants   ``true`` ``false``
+    unary       ``!`` ``~`` (not), ``X`` or ``X[!]`` (strong next), ``WX`` (weak next), ``F``, ``G``
+    binary      ``U`` ``R`` ``W`` | ``&`` ``&&`` | ``|`` ``||`` | ``->`` ``=>`` | ``<->`` ``<=>``
+Precedence, tightest first: unary > ``U R W`` (right associative) > ``&`` > ``|`` >
+``->`` (right associative) > ``<->``; ``&``, ``|`` and ``<->`` associate to the left.
+So ``!a U b & c -> d`` is ``(((!a) U b) & c) -> d``. A keyword needs a space or a
+parenthesis after it: ``Fa`` is the proposition ``Fa``, ``F a`` and ``F(a)`` are ``F a``.
+
+VLM syntax (the paper's "LTL Translation Query", appendix): operators are words
+joined to their operands by underscores, grouped with parentheses:
+``not_X``, ``G_X``, ``F_X``, ``X_U_Y``, ``X_to_Y`` (implies), ``X_and_Y``, ``X_or_Y``;
+``G(...)``, ``F(...)``, ``not(...)`` without the underscore are the same operators.
+Beyond the paper, so that every formula can be written: ``X_`` (strong next),
+``WX_`` (weak next), ``_R_``, ``_W_``, ``_iff_``, ``true``, ``false``.
+The precedence is the standard one (unary tightest), so ``not_c1_U_c3`` is
+``(!c1) U c3`` as in the paper's third example, and ``G_c1_to_c2`` is
+``(G c1) -> c2``; write ``G(c1_to_c2)`` for the other reading.
+
+Tokenising the VLM syntax: a run of ``[A-Za-z0-9_]`` is split at its underscores
+into parts. Reading the parts left to right:
+  1. with an ``alphabet``, the longest run of parts that spells a proposition of
+     the alphabet (``c3_1``, ``red_on_green``, even ``hand_to_mouth``) is one atom;
+  2. otherwise a part that is an operator word (``not G F X WX U R W to and or iff``
+     or ``true``/``false``) is that operator;
+  3. otherwise the maximal run of parts that are not operator words is one atom
+     (``c3_1`` and ``red_on_green`` need no alphabet; ``hand_to_mouth`` does).
+Empty parts (``)_and_(``, doubled underscores) only separate.
+
+``syntax="auto"`` reads the VLM syntax when the text has none of the standard
+operator characters ``! ~ & | - < > = [`` and has a VLM operator form: an
+operator word joined by an underscore (``G_``, ``_and_``, ...) or a bare
+``not``, ``to``, ``and``, ``or``, ``iff``; runs that spell an alphabet
+proposition do not count. Otherwise it reads the standard syntax.
+
+Errors: ``LTLfParseError`` (a ``ValueError``) with ``position`` and ``expected``;
+``UnknownPropositionError`` when an ``alphabet`` is given and an atom is not in it.
+Nothing else is raised for any input text.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+from .ast import (
+    FALSE,
+    IDENTIFIER,
+    STANDARD_KEYWORDS,
+    TRUE,
+    VLM_INFIX,
+    VLM_KEYWORDS,
+    VLM_PREFIX,
+    Always,
+    And,
+    Atom,
+    Eventually,
+    Formula,
+    Iff,
+    Implies,
+    Next,
+    Not,
+    Or,
+    Release,
+    Until,
+    WeakNext,
+    WeakUntil,
+    atoms,
+    depth,
+)
+from .errors import LTLfParseError, UnknownPropositionError
+
+ParseSyntax = Literal["auto", "standard", "vlm"]
+
+# Limits that keep the recursive-descent parser (and every recursive consumer of
+# the AST) far from Python's recursion limit on adversarial input.
+MAX_PAREN_DEPTH = 64
+MAX_FORMULA_DEPTH = 200
+
+_UNARY = {"not": Not, "X": Next, "WX": WeakNext, "F": Eventually, "G": Always}
+_BINARY = {
+    "and": And,
+    "or": Or,
+    "implies": Implies,
+    "iff": Iff,
+    "U": Until,
+    "R": Release,
+    "W": WeakUntil,
+}
+_VLM_BINARY_NAME = {"U": "U", "R": "R", "W": "W", "to": "implies", "and": "and", "or": "or", "iff": "iff"}
+_TEMPORAL_BINARY = frozenset({"U", "R", "W"})
+_EXPECT_OPERAND = "a proposition, 'true', 'false', a unary operator or '('"
+
+
+@dataclass(frozen=True)
+class _Token:
+    kind: str  # "atom" | "const" | "unary" | "binary" | "(" | ")" | "eof"
+    value: str  # atom name, "true"/"false", operator name
+    pos: int
+    text: str  # as written, for error messages
+
+
+def _found(tok: _Token) -> str:
+    return "end of input" if tok.kind == "eof" else repr(tok.text)
+
+
+# ---------------------------------------------------------------------------
+# Lexers
+_STD_SYMBOLS = [
+    ("<->", "binary", "iff"),
+    ("<=>", "binary", "iff"),
+    ("->", "binary", "implies"),
+    ("=>", "binary", "implies"),
+    ("&&", "binary", "and"),
+    ("||", "binary", "or"),
+    ("&", "binary", "and"),
+    ("|", "binary", "or"),
+    ("!", "unary", "not"),
+    ("~", "unary", "not"),
+    ("(", "(", "("),
+    (")", ")", ")"),
+]
+_STD_WORDS = {
+    "X": ("unary", "X"),
+    "WX": ("unary", "WX"),
+    "F": ("unary", "F"),
+    "G": ("unary", "G"),
+    "U": ("binary", "U"),
+    "R": ("binary", "R"),
+    "W": ("binary", "W"),
+    "true": ("const", "true"),
+    "false": ("const", "false"),
+}
+assert set(_STD_WORDS) == STANDARD_KEYWORDS
+
+
+def _lex_standard(text: str) -> list[_Token]:
+    tokens: list[_Token] = []
+    i, n = 0, len(text)
+    while i < n:
+        ch = text[i]
+        if ch.isspace():
+            i += 1
+            continue
+        m = IDENTIFIER.match(text, i)
+        if m:
+            word = m.group()
+            if word == "X" and text.startswith("[!]", m.end()):
+                tokens.append(_Token("unary", "X", i, "X[!]"))
+                i = m.end() + 3
+                continue
+            kind, value = _STD_WORDS.get(word, ("atom", word))
+            tokens.append(_Token(kind, value, i, word))
+            i = m.end()
+            continue
+        for sym, kind, value in _STD_SYMBOLS:
+            if text.startswith(sym, i):
+                tokens.append(_Token(kind, value, i, sym))
+                i += len(sym)
+                break
+        else:
+            hint = "a proposition name cannot start with a digit" if ch.isdigit() else None
+            raise LTLfParseError(text, i, "a proposition, an operator or a parenthesis", repr(ch), hint)
+    tokens.append(_Token("eof", "", n, ""))
+    return tokens
+
+
+_WORD_RUN = re.compile(r"[A-Za-z0-9_]+")
+
+
+def _lex_vlm(text: str, alphabet: frozenset[str]) -> list[_Token]:
+    tokens: list[_Token] = []
+    i, n = 0, len(text)
+    while i < n:
+        ch = text[i]
+        if ch.isspace():
+            i += 1
+        elif ch in "()":
+            tokens.append(_Token(ch, ch, i, ch))
+            i += 1
+        else:
+            m = _WORD_RUN.match(text, i)
+            if not m:
+                raise LTLfParseError(
+                    text, i, "a proposition, an operator word joined by '_', or a parenthesis", repr(ch)
+                )
+            tokens.extend(_lex_vlm_run(text, m.start(), m.end(), alphabet))
+            i = m.end()
+    tokens.append(_Token("eof", "", n, ""))
+    return tokens
+
+
+def _lex_vlm_run(text: str, start: int, end: int, alphabet: frozenset[str]) -> list[_Token]:
+    """Tokens of one underscore-joined run (see the module docstring for the rule)."""
+    parts = [(m.start(), m.end()) for m in re.finditer(r"[A-Za-z0-9]+", text[start:end])]
+    parts = [(start + a, start + b) for a, b in parts]
+    out: list[_Token] = []
+    k = 0
+    while k < len(parts):
+        if alphabet:
+            # Rule 1: the longest run of parts that spells an alphabet proposition.
+            best = -1
+            for m in range(k, len(parts)):
+                if text[parts[k][0] : parts[m][1]] in alphabet:
+                    best = m
+            if best >= 0:
+                name = text[parts[k][0] : parts[best][1]]
+                out.append(_Token("atom", name, parts[k][0], name))
+                k = best + 1
+                continue
+        word = text[parts[k][0] : parts[k][1]]
+        if word in VLM_PREFIX:
+            out.append(_Token("unary", word, parts[k][0], word))
+            k += 1
+        elif word in VLM_INFIX:
+            out.append(_Token("binary", _VLM_BINARY_NAME[word], parts[k][0], word))
+            k += 1
+        elif word in ("true", "false"):
+            out.append(_Token("const", word, parts[k][0], word))
+            k += 1
+        else:
+            m = k
+            while m + 1 < len(parts) and text[parts[m + 1][0] : parts[m + 1][1]] not in VLM_KEYWORDS:
+                m += 1
+            name = text[parts[k][0] : parts[m][1]]
+            if not IDENTIFIER.fullmatch(name):
+                raise LTLfParseError(
+                    text, parts[k][0], "a proposition", repr(name), "a proposition name cannot start with a digit"
+                )
+            out.append(_Token("atom", name, parts[k][0], name))
+            k = m + 1
+    return out
+
+
+_STANDARD_CHARS = re.compile(r"[!~&|<>=\[\-]")
+
+
+def looks_like_vlm(text: str, alphabet: Sequence[str] | None = None) -> bool:
+    """Whether ``syntax="auto"`` reads ``text`` in the VLM syntax (rule in the module docstring)."""
+    if _STANDARD_CHARS.search(text):
+        return False
+    known = frozenset(alphabet or ())
+    operator_words = VLM_KEYWORDS - {"true", "false"}
+    for m in _WORD_RUN.finditer(text):
+        run = m.group()
+        if run in known:
+            continue
+        if run in ("not", "to", "and", "or", "iff"):
+            return True
+        pieces = run.split("_")
+        if len(pieces) > 1 and any(p in operator_words for p in pieces):
+            return True
+    return False
+
+
+# ---------------------------------------------------------------------------
+# Parser (one recursive-descent parser for the tokens of both syntaxes)
+class _Parser:
+    def __init__(self, text: str, tokens: list[_Token]) -> None:
+        self.text = text
+        self.tokens = tokens
+        self.i = 0
+        self.parens = 0
+
+    @property
+    def tok(self) -> _Token:
+        return self.tokens[self.i]
+
+    def error(self, expected: str, hint: str | None = None) -> LTLfParseError:
+        return LTLfParseError(self.text, self.tok.pos, expected, _found(self.tok), hint)
+
+    def is_binary(self, *names: str) -> bool:
+        return self.tok.kind == "binary" and self.tok.value in names
+
+    def parse(self) -> Formula:
+        f = self.iff()
+        if self.tok.kind != "eof":
+            raise self.error("an operator or end of input", "unbalanced ')'" if self.tok.kind == ")" else None)
+        return f
+
+    def iff(self) -> Formula:
+        left = self.implies()
+        while self.is_binary("iff"):
+            self.i += 1
+            left = Iff(left, self.implies())
+        return left
+
+    def implies(self) -> Formula:
+        operands = [self.or_()]
+        while self.is_binary("implies"):
+            self.i += 1
+            operands.append(self.or_())
+        result = operands[-1]
+        for f in reversed(operands[:-1]):  # right associative
+            result = Implies(f, result)
+        return result
+
+    def or_(self) -> Formula:
+        left = self.and_()
+        while self.is_binary("or"):
+            self.i += 1
+            left = Or(left, self.and_())
+        return left
+
+    def and_(self) -> Formula:
+        left = self.temporal()
+        while self.is_binary("and"):
+            self.i += 1
+            left = And(left, self.temporal())
+        return left
+
+    def temporal(self) -> Formula:
+        operands = [self.unary()]
+        ops: list[str] = []
+        while self.tok.kind == "binary" and self.tok.value in _TEMPORAL_BINARY:
+            ops.append(self.tok.value)
+            self.i += 1
+            operands.append(self.unary())
+        result = operands[-1]
+        for op, f in zip(reversed(ops), reversed(operands[:-1]), strict=True):  # right associative
+            result = _BINARY[op](f, result)
+        return result
+
+    def unary(self) -> Formula:
+        ops: list[str] = []
+        while self.tok.kind == "unary":  # a loop, not recursion: '!!!!...a' must not hit the recursion limit
+            ops.append(self.tok.value)
+            self.i += 1
+        f = self.primary()
+        for op in reversed(ops):
+            f = _UNARY[op](f)
+        return f
+
+    def primary(self) -> Formula:
+        tok = self.tok
+        if tok.kind == "atom":
+            self.i += 1
+            return Atom(tok.value)
+        if tok.kind == "const":
+            self.i += 1
+            return TRUE if tok.value == "true" else FALSE
+        if tok.kind == "(":
+            if self.parens >= MAX_PAREN_DEPTH:
+                raise self.error(f"at most {MAX_PAREN_DEPTH} nested parentheses", "the formula is nested too deeply")
+            self.parens += 1
+            self.i += 1
+            f = self.iff()
+            if self.tok.kind != ")":
+                raise self.error("')' or an operator")
+            self.i += 1
+            self.parens -= 1
+            return f
+        hint = None
+        if tok.kind == "binary":
+            hint = f"{tok.text!r} needs an operand on its left"
+        elif tok.kind == ")":
+            hint = "empty parentheses or a missing operand"
+        raise self.error(_EXPECT_OPERAND, hint)
+
+
+def parse(text: str, syntax: ParseSyntax = "auto", alphabet: Sequence[str] | None = None) -> Formula:
+    """Parse an LTLf formula.
+
+    Args:
+        text: the formula, in the standard or the VLM syntax (see the module docstring).
+        syntax: ``"standard"``, ``"vlm"``, or ``"auto"`` to pick by the rule above.
+        alphabet: the valid proposition names. When given, every atom must be one of
+            them, and in the VLM syntax they disambiguate names that contain underscores.
+
+    Raises:
+        LTLfParseError: the text is not a formula (``.position``, ``.expected``).
+        UnknownPropositionError: ``alphabet`` is given and the formula names something else.
+    """
+    if not isinstance(text, str):
+        raise TypeError(f"parse() needs the formula as a str, got {type(text).__name__}")
+    if syntax not in ("auto", "standard", "vlm"):
+        raise ValueError(f"syntax must be 'auto', 'standard' or 'vlm', got {syntax!r}")
+    known = frozenset(alphabet) if alphabet is not None else frozenset()
+    if syntax == "auto":
+        syntax = "vlm" if looks_like_vlm(text, alphabet) else "standard"
+    tokens = _lex_vlm(text, known) if syntax == "vlm" else _lex_standard(text)
+    if len(tokens) == 1:
+        raise LTLfParseError(text, len(text), "a formula", "end of input", "the text is empty")
+    formula = _Parser(text, tokens).parse()
+    d = depth(formula)
+    if d > MAX_FORMULA_DEPTH:
+        raise LTLfParseError(
+            text, 0, f"a formula nested at most {MAX_FORMULA_DEPTH} operators deep", f"depth {d}",
+            "split it into smaller formulas",
+        )
+    if alphabet is not None:
+        unknown = atoms(formula) - known
+        if unknown:
+            raise UnknownPropositionError(unknown, alphabet)
+    return formula
