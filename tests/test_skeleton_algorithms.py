@@ -1,0 +1,467 @@
+"""Product, replay (strict, compositional, w/o replay), refinement and pictures on small hand-made skeletons.
+
+DFAs are hand-built with the ``DFA`` class so these tests do not depend on the formula compiler.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections import deque
+
+import numpy as np
+import pytest
+
+from lerobot_restruct.logic import DFA
+from lerobot_restruct.skeleton import (
+    PMM,
+    Alphabet,
+    Edge,
+    Skeleton,
+    SkeletonError,
+    SteeringError,
+    Trajectory,
+    assignment_from_representatives,
+    cluster_table,
+    dfa_picture,
+    fill_action_lists,
+    member_rows,
+    pmm_to_dot,
+    product,
+    product_without_replay,
+    refine_cluster,
+    render,
+    replay,
+    skeleton_picture,
+    split_product_state,
+)
+
+# -- builders -------------------------------------------------------------------------
+
+
+def _traj(ep: int, symbols: str, states: list[str], labels: list[list[str]] | None = None) -> Trajectory:
+    n = len(symbols)
+    feats = [[float(ep), float(t)] for t in range(n)]
+    return Trajectory(ep, list(symbols), states, [[float(ep), float(t)] for t in range(n)], list(range(n)), feats,
+                      labels)
+
+
+def _skeleton(edges: list[tuple[str, str, str]], trajs: list[Trajectory], symbols: str, states: list[str]) -> Skeleton:
+    """A skeleton whose action lists and probabilities come from the trajectories (as extraction makes them)."""
+    counts: dict[tuple[str, str, str], int] = {e: 0 for e in edges}
+    for tr in trajs:
+        for t, sym in enumerate(tr.symbols):
+            counts[(tr.states[t], sym, tr.states[t + 1])] += 1
+    pmm = PMM(states, list(symbols), states[0], [Edge(*e, probability=max(counts[e], 1)) for e in edges]).normalize()
+    fill_action_lists(pmm, trajs)
+    rows = [(tr.episode, t) for tr in trajs for t in range(len(tr))]
+    alpha = Alphabet(
+        symbols=list(symbols),
+        centroids={s: [0.0, 0.0] for s in symbols},
+        features=[[float(e), float(t)] for e, t in rows],
+        feature_symbols=[trajs[[tr.episode for tr in trajs].index(e)].symbols[t] for e, t in rows],
+        mean=[0.0, 0.0],
+        std=[1.0, 1.0],
+        feature_frames=rows,
+    )
+    return Skeleton(pmm, alpha, trajs, {}, ["observation.state"], {"seed": 0}).validate()
+
+
+def _dfa(symbols: str, table: dict[int, dict[str, int]], accepting: set[int], n: int, formula: str) -> DFA:
+    """A complete DFA: unspecified letters self-loop."""
+    rows = tuple(tuple(table.get(s, {}).get(a, s) for a in symbols) for s in range(n))
+    return DFA(tuple(symbols), rows, frozenset(accepting), 0, formula)
+
+
+def _never_c2() -> DFA:
+    """G !c2 over {c0, c1, c2}: state 1 is a dead sink."""
+    return _dfa("012", {0: {"2": 1}}, {0}, 2, "G !c2")
+
+
+def _eventually(letter: str, symbols: str) -> DFA:
+    return _dfa(symbols, {0: {letter: 1}}, {1}, 2, f"F {letter}")
+
+
+def _branching() -> Skeleton:
+    """q0 loops on 0, then either 1 -> q1 or 2 -> q2; plus an edge q1 --0--> q2 no trajectory uses."""
+    edges = [("q0", "0", "q0"), ("q0", "1", "q1"), ("q1", "1", "q1"), ("q0", "2", "q2"), ("q2", "2", "q2"),
+             ("q1", "0", "q2")]
+    t0 = _traj(0, "0011", ["q0", "q0", "q0", "q1", "q1"])
+    t1 = _traj(1, "022", ["q0", "q0", "q2", "q2"])
+    t2 = _traj(2, "01", ["q0", "q0", "q1"])
+    return _skeleton(edges, [t0, t1, t2], "012", ["q0", "q1", "q2"])
+
+
+def _skills() -> Skeleton:
+    """A home state h and three skills a, b, c; demo 0 does a then b, demo 1 does c then a. No demo does b then c.
+
+    The edge qa --b--> qb exists in the PMM but no demonstration takes it.
+    """
+    edges = [("h", "x", "h")]
+    for k in "abc":
+        edges += [("h", k, f"q{k}"), (f"q{k}", k, f"q{k}"), (f"q{k}", "x", "h")]
+    edges.append(("qa", "b", "qb"))
+    t0 = _traj(0, "xaaxbbx", ["h", "h", "qa", "qa", "h", "qb", "qb", "h"])
+    t1 = _traj(1, "xccxaax", ["h", "h", "qc", "qc", "h", "qa", "qa", "h"])
+    return _skeleton(edges, [t0, t1], "xabc", ["h", "qa", "qb", "qc"])
+
+
+def _b_then_c() -> DFA:
+    """F(b & F c) over {x, a, b, c}."""
+    return _dfa("xabc", {0: {"b": 1}, 1: {"c": 2}}, {2}, 3, "F(b & F c)")
+
+
+def _dump(sk: Skeleton) -> str:
+    return json.dumps(sk.to_json(), sort_keys=True)
+
+
+def _edge_keys(pmm: PMM) -> set[tuple[str, str, str]]:
+    return {e.key for e in pmm.edges}
+
+
+# -- product --------------------------------------------------------------------------
+
+
+def test_product_keeps_reachable_live_part_and_accepting_set() -> None:
+    sk = _branching()
+    p = product(sk.pmm, _never_c2())
+    # Reading c2 kills G !c2: the edges on c2 are left out; q2 is still entered from q1 on c0.
+    assert p.states == ["q0|s0", "q1|s0", "q2|s0"]
+    assert p.initial == "q0|s0"
+    assert p.accepting == ["q0|s0", "q1|s0", "q2|s0"]
+    assert _edge_keys(p) == {
+        ("q0|s0", "0", "q0|s0"),
+        ("q0|s0", "1", "q1|s0"),
+        ("q1|s0", "1", "q1|s0"),
+        ("q1|s0", "0", "q2|s0"),
+    }
+    # Probabilities and action lists come from the PMM edge.
+    base = {e.key: e for e in sk.pmm.edges}
+    for e in p.edges:
+        q, _ = split_product_state(e.source)
+        q2, _ = split_product_state(e.target)
+        src = base[(q, e.symbol, q2)]
+        assert e.probability == src.probability
+        assert [a.to_json() for a in e.actions] == [a.to_json() for a in src.actions]
+    p.validate()
+
+
+def test_product_tracks_dfa_state_and_accepting_is_q_times_f() -> None:
+    sk = _branching()
+    p = product(sk.pmm, _eventually("1", "012"))
+    assert p.states == ["q0|s0", "q1|s1", "q2|s0", "q2|s1"]  # breadth-first from (q0, s0)
+    assert p.accepting == ["q1|s1", "q2|s1"]
+    assert ("q1|s1", "0", "q2|s1") in _edge_keys(p)  # s1 is an accepting sink
+    assert ("q0|s0", "2", "q2|s0") in _edge_keys(p)
+    assert len(p.edges) == 7
+
+
+def test_product_requires_the_pmm_symbols_in_the_dfa_alphabet() -> None:
+    sk = _branching()
+    dfa = DFA(("0", "1"), ((0, 0),), frozenset({0}))
+    with pytest.raises(SkeletonError, match=r"lacks the PMM symbols \['2'\]"):
+        product(sk.pmm, dfa)
+
+
+def test_split_product_state_round_trip_and_nested_names() -> None:
+    assert split_product_state("q1|s12") == ("q1", 12)
+    assert split_product_state("q1|s0|s3") == ("q1|s0", 3)
+    with pytest.raises(SkeletonError, match="not a product state name"):
+        split_product_state("q1")
+
+
+# -- strict replay ----------------------------------------------------------------------
+
+
+def test_strict_replay_rejects_at_the_violating_step_and_prunes() -> None:
+    sk = _branching()
+    before = _dump(sk)
+    r = replay(sk, _never_c2())
+    assert _dump(sk) == before  # the input is never changed
+    assert r.accepted == [0, 2]
+    [rej] = r.rejected
+    assert (rej.episode, rej.step, rej.state, rej.symbol, rej.kind) == (1, 1, "q0|s0", "2", "dead")
+    pmm = r.skeleton.pmm
+    # The untraversed edge q1 --0--> q2 is pruned, and with it the now unreachable q2|s0.
+    assert r.pruned_edges == [("q1|s0", "0", "q2|s0")]
+    assert pmm.states == ["q0|s0", "q1|s0"]
+    assert r.product_states == 3 and r.product_edges == 4 and r.dfa_states == 2
+    # Action lists are rebuilt from the accepted trajectories only (episodes 0 and 2).
+    by_key = {e.key: e for e in pmm.edges}
+    assert {a.episode for a in by_key[("q0|s0", "0", "q0|s0")].actions} == {0, 2}
+    assert len(by_key[("q0|s0", "0", "q0|s0")].actions) == 3
+    item = by_key[("q0|s0", "1", "q1|s0")].actions[0]
+    assert item.feature is not None  # ActionItem.feature is kept
+    # Probabilities come from replay counts: q0|s0 on 0 always stays in q0|s0.
+    assert by_key[("q0|s0", "0", "q0|s0")].probability == 1.0
+    steered = r.skeleton.validate()
+    assert [t.episode for t in steered.trajectories] == [0, 2]
+    assert steered.trajectories[0].states == ["q0|s0", "q0|s0", "q0|s0", "q1|s0", "q1|s0"]
+    rec = steered.meta["steering"][-1]
+    assert rec["formula"] == "G !c2" and rec["mode"] == "strict" and rec["accepted"] == [0, 2]
+    assert steered.meta["seed"] == 0
+    # The result shares no mutable data with the input.
+    steered.trajectories[0].actions[0][0] = 99.0
+    steered.pmm.edges[0].actions[0].action[0] = 99.0
+    assert _dump(sk) == before
+    # Round trip through JSON (what config.json stores).
+    assert Skeleton.from_json(steered.to_json()).to_json() == steered.to_json()
+
+
+def test_strict_replay_prunes_untraversed_edges_and_unreachable_states() -> None:
+    sk = _branching()
+    r = replay(sk, _eventually("1", "012"))
+    assert r.accepted == [0, 2]
+    assert r.rejected[0].kind == "not_accepting" and r.rejected[0].step == 3 and r.rejected[0].symbol is None
+    assert r.rejected[0].state == "q2|s0"
+    assert ("q0|s0", "2", "q2|s0") in r.pruned_edges and ("q2|s0", "2", "q2|s0") in r.pruned_edges
+    assert "q2|s0" not in r.skeleton.pmm.states
+    assert r.skeleton.pmm.accepting == ["q1|s1"]
+    # The unused base edge q1 --0--> q2 is in the product but pruned by replay.
+    assert all(k[1] != "0" or k[0] != "q1|s1" for k in _edge_keys(r.skeleton.pmm))
+
+
+def test_strict_probabilities_are_replay_counts() -> None:
+    # From q0 on 0: one demo stays (q0), another moves to q1 on the same symbol.
+    edges = [("q0", "0", "q0"), ("q0", "0", "q1"), ("q1", "1", "q1")]
+    t0 = _traj(0, "001", ["q0", "q0", "q1", "q1"])
+    t1 = _traj(1, "01", ["q0", "q1", "q1"])
+    sk = _skeleton(edges, [t0, t1], "01", ["q0", "q1"])
+    r = replay(sk, DFA(("0", "1"), ((0, 0),), frozenset({0})))
+    p = {e.key: e.probability for e in r.skeleton.pmm.edges}
+    # traversals from (q0|s0, 0): stay once (t0), move twice (t0, t1)
+    assert p[("q0|s0", "0", "q0|s0")] == pytest.approx(1 / 3)
+    assert p[("q0|s0", "0", "q1|s0")] == pytest.approx(2 / 3)
+
+
+def test_steering_error_lists_where_each_trajectory_was_rejected() -> None:
+    sk = _branching()
+    dfa = _dfa("012", {0: {"0": 1}}, {0}, 2, "G !c0")  # every demo starts with c0
+    before = _dump(sk)
+    with pytest.raises(SteeringError, match="no representative trajectory satisfies the preference G !c0") as info:
+        replay(sk, dfa)
+    msg = str(info.value)
+    for ep in (0, 1, 2):
+        assert f"episode {ep}: step 0, state q0|s0 on 0" in msg
+    assert "compositional" in msg
+    assert len(info.value.rejections) == 3
+    assert isinstance(info.value, ValueError)
+    assert _dump(sk) == before
+
+
+def test_replay_rejects_unknown_mode() -> None:
+    with pytest.raises(ValueError, match="replay mode 'loose'"):
+        replay(_branching(), _never_c2(), mode="loose")  # type: ignore[arg-type]
+
+
+# -- compositional replay ---------------------------------------------------------------
+
+
+def _paths_to_acceptance(pmm: PMM, limit: int = 12) -> list[list[str]]:
+    """Symbol sequences of the simple paths (no repeated edge) from the initial to accepting states."""
+    out: list[list[str]] = []
+    queue = deque([(pmm.initial, [], frozenset())])
+    acc = set(pmm.accepting or [])
+    while queue and len(out) < 200:
+        q, word, used = queue.popleft()
+        if q in acc:
+            out.append(word)
+        if len(word) >= limit:
+            continue
+        for e in pmm.edges_from(q):
+            if e.key not in used:
+                queue.append((e.target, [*word, e.symbol], used | {e.key}))
+    return out
+
+
+def test_compositional_stitches_an_order_no_single_demo_performs() -> None:
+    sk = _skills()
+    dfa = _b_then_c()
+    before = _dump(sk)
+    with pytest.raises(SteeringError):
+        replay(sk, dfa)  # strict: demo 0 never does c after b; demo 1 never does b
+    r = replay(sk, dfa, mode="compositional")
+    assert _dump(sk) == before
+    steered = r.skeleton.validate()
+    pmm = steered.pmm
+    assert r.mode == "compositional" and sorted(r.accepted) == [0, 1] and len(r.rejected) == 2
+    # b (from demo 0) then c (from demo 1) is now a plan of the steered skeleton.
+    assert ("h|s1", "c", "qc|s2") in _edge_keys(pmm)
+    # Its actions are demo 1's c-step actions (the step h --c--> qc at frame 1).
+    [edge] = [e for e in pmm.edges if e.key == ("h|s1", "c", "qc|s2")]
+    assert [(a.episode, a.frame) for a in edge.actions] == [(1, 1)]
+    # The PMM edge qa --b--> qb was never demonstrated: every product copy is pruned.
+    assert all(not (k[0].startswith("qa|") and k[1] == "b") for k in _edge_keys(pmm))
+    assert any(k[0].startswith("qa|") and k[1] == "b" for k in r.pruned_edges)
+    # Every state reachable from the initial state can reach acceptance, every edge has actions,
+    # and every path to acceptance satisfies the preference.
+    acc = set(pmm.accepting or [])
+    succ: dict[str, set[str]] = {}
+    for e in pmm.edges:
+        succ.setdefault(e.source, set()).add(e.target)
+        assert e.actions, f"edge {e.key} has no demonstrated action"
+    for q in pmm.states:
+        seen, stack = {q}, [q]
+        while stack:
+            for nxt in succ.get(stack.pop(), ()):
+                if nxt not in seen:
+                    seen.add(nxt)
+                    stack.append(nxt)
+        assert seen & acc, f"{q} cannot reach acceptance"
+    paths = _paths_to_acceptance(pmm)
+    assert paths and all(dfa.accepts(w) for w in paths)
+    assert any("".join(w).find("b") < "".join(w).find("c") for w in paths)
+    # Segments carry product-state paths consistent with the steered PMM.
+    for seg in steered.trajectories:
+        for t, sym in enumerate(seg.symbols):
+            assert (seg.states[t], sym, seg.states[t + 1]) in _edge_keys(pmm)
+    assert steered.meta["steering"][-1]["trajectories"] == "segments"
+
+
+def test_compositional_contains_strict_and_fails_when_nothing_stitches() -> None:
+    sk = _branching()
+    strict = replay(sk, _never_c2())
+    comp = replay(sk, _never_c2(), mode="compositional")
+    assert _edge_keys(strict.skeleton.pmm) <= _edge_keys(comp.skeleton.pmm)
+    # "eventually c0 after c2": c2 leads into q2, where demos never read c0 again.
+    dfa = _dfa("012", {0: {"2": 1}, 1: {"0": 2}}, {2}, 3, "F(c2 & F c0)")
+    with pytest.raises(SteeringError, match="no stitching of demonstrated segments"):
+        replay(sk, dfa, mode="compositional")
+
+
+# -- w/o replay ablation ------------------------------------------------------------------
+
+
+def test_product_without_replay_keeps_base_action_lists() -> None:
+    sk = _branching()
+    before = _dump(sk)
+    r = product_without_replay(sk, _eventually("1", "012"))
+    assert _dump(sk) == before
+    assert r.pruned_edges == [] and r.mode == "without_replay"
+    pmm = r.skeleton.validate().pmm
+    base = {e.key: e for e in sk.pmm.edges}
+    # The q0 self-loop keeps the actions of the rejected demo 1 too.
+    [loop] = [e for e in pmm.edges if e.key == ("q0|s0", "0", "q0|s0")]
+    assert len(loop.actions) == len(base[("q0", "0", "q0")].actions) == 4
+    assert {a.episode for a in loop.actions} == {0, 1, 2}
+    assert "q2|s0" in pmm.states  # only unreachable / dead states are dropped
+    assert r.accepted == [0, 2] and r.rejected[0].episode == 1
+
+
+# -- refinement -----------------------------------------------------------------------------
+
+
+def _labelled() -> Skeleton:
+    """One pick cluster p used for picking red (frames 1) and blue (frames of demo 1)."""
+    edges = [("q0", "r", "q0"), ("q0", "p", "q1"), ("q1", "p", "q1"), ("q1", "d", "q2"), ("q2", "d", "q2")]
+    t0 = _traj(0, "rppd", ["q0", "q0", "q1", "q1", "q2"], [[], ["red"], ["red"], []])
+    t1 = _traj(1, "rppd", ["q0", "q0", "q1", "q1", "q2"], [[], ["blue"], ["blue"], []])
+    sk = _skeleton(edges, [t0, t1], "rpd", ["q0", "q1", "q2"])
+    sk.alphabet.feature_labels = [
+        list(t0.labels[t]) if e == 0 else list(t1.labels[t])  # type: ignore[index]
+        for e, t in sk.alphabet.feature_frames  # type: ignore[union-attr]
+    ]
+    sk.label_table = {"p": {"red": 0.5, "blue": 0.5}}
+    return sk.validate()
+
+
+def test_refine_by_label_splits_edges_trajectories_and_label_table() -> None:
+    sk = _labelled()
+    before = _dump(sk)
+    ref = refine_cluster(sk, "p", "red")
+    assert _dump(sk) == before
+    alpha = ref.alphabet
+    assert alpha.symbols == ["r", "p_1", "p_2", "d"] and ref.pmm.alphabet == ["r", "p_1", "p_2", "d"]
+    assert alpha.parents == {"p_1": "p", "p_2": "p"} and alpha.base_symbol("p_2") == "p"
+    assert "p" not in alpha.centroids
+    assert alpha.centroids["p_1"] == pytest.approx([0.0, 1.5])  # demo 0 frames 1, 2
+    assert alpha.centroids["p_2"] == pytest.approx([1.0, 1.5])
+    # Each p edge becomes one edge per sub-cluster with the same probability and action list.
+    base = {e.key: e for e in sk.pmm.edges}
+    for sub in ("p_1", "p_2"):
+        e = next(x for x in ref.pmm.edges if x.key == ("q0", sub, "q1"))
+        assert e.probability == base[("q0", "p", "q1")].probability
+        assert [a.to_json() for a in e.actions] == [a.to_json() for a in base[("q0", "p", "q1")].actions]
+    assert [t.symbols for t in ref.trajectories] == [["r", "p_1", "p_1", "d"], ["r", "p_2", "p_2", "d"]]
+    assert ref.label_table == {"p_1": {"red": 1.0}, "p_2": {"blue": 1.0}}
+    # 1-NN assignment now returns the sub-clusters.
+    assert alpha.assign(np.array([0.0, 1.4])) == "p_1"
+    assert alpha.assign(np.array([1.0, 1.6])) == "p_2"
+    assert ref.meta["refinements"][-1]["sizes"] == [2, 2]
+    # A preference over the sub-cluster now steers: eventually p_1 (pick red) keeps demo 0 only.
+    letters = ("r", "p_1", "p_2", "d")
+    ev = DFA(letters, ((0, 1, 0, 0), (1, 1, 1, 1)), frozenset({1}), 0, "F p_1")
+    assert replay(ref, ev).accepted == [0]
+
+
+def test_refine_by_assignment_and_predicate() -> None:
+    sk = _labelled()
+    rows = member_rows(sk.alphabet, "p")
+    assert len(rows) == 4
+    # Sub-cluster by the feature's frame index: frame 1 vs frame 2.
+    by_frame = [1 if sk.alphabet.features[r][1] == 1.0 else 2 for r in rows]
+    ref = refine_cluster(sk, "p", by_frame)
+    assert [t.symbols for t in ref.trajectories] == [["r", "p_1", "p_2", "d"], ["r", "p_1", "p_2", "d"]]
+    pred = refine_cluster(sk, "p", lambda row: sk.alphabet.features[row][1] == 1.0)
+    assert pred.to_json()["trajectories"] == ref.to_json()["trajectories"]
+    assert ref.label_table == {"p_1": {"blue": 0.5, "red": 0.5}, "p_2": {"blue": 0.5, "red": 0.5}}
+
+
+def test_refine_errors_are_clear() -> None:
+    sk = _labelled()
+    with pytest.raises(SkeletonError, match="leaves sub-clusters \\['p_2'\\] empty"):
+        refine_cluster(sk, "p", [1, 1, 1, 1])
+    with pytest.raises(SkeletonError, match="has 4 stored feature rows"):
+        refine_cluster(sk, "p", [1, 2])
+    with pytest.raises(SkeletonError, match="not in the alphabet"):
+        refine_cluster(sk, "zz", "red")
+    with pytest.raises(SkeletonError, match="start at 1"):
+        refine_cluster(sk, "p", [0, 1, 0, 1])
+    with pytest.raises(SkeletonError, match="empty"):
+        refine_cluster(sk, "p", "green")  # no member frame carries it
+
+
+def test_assignment_from_representatives_propagates_by_nearest_neighbour() -> None:
+    sk = _labelled()
+    rows = member_rows(sk.alphabet, "p")  # features (0,1), (0,2), (1,1), (1,2)
+    feats = [sk.alphabet.features[r] for r in rows]
+    rep_a = rows[feats.index([0.0, 1.0])]
+    rep_b = rows[feats.index([1.0, 1.0])]
+    groups = assignment_from_representatives(sk.alphabet, "p", [rep_a, rep_b], [1, 2])
+    assert groups == [1 if f[0] == 0.0 else 2 for f in feats]
+    ref = refine_cluster(sk, "p", groups)
+    assert [t.symbols for t in ref.trajectories] == [["r", "p_1", "p_1", "d"], ["r", "p_2", "p_2", "d"]]
+    with pytest.raises(SkeletonError, match="not stored features of 'p'"):
+        assignment_from_representatives(sk.alphabet, "p", [0], [1])
+
+
+# -- pictures ---------------------------------------------------------------------------------
+
+
+def test_dot_has_merged_edge_labels_accepting_states_and_cluster_table() -> None:
+    sk = _labelled()
+    r = replay(sk, DFA(("r", "p", "d"), ((0, 0, 1), (1, 1, 1)), frozenset({1}), 0, "F d"))
+    dot = pmm_to_dot(r.skeleton.pmm, r.skeleton.alphabet, r.skeleton.label_table, title="F d")
+    assert '"q0|s0" -> "q0|s0" [label="r (n=2)"]' in dot
+    assert '"q1|s0" -> "q2|s1" [label="d (n=2)"]' in dot
+    assert '"q2|s1" [shape=doublecircle]' in dot and '"q0|s0" [shape=circle]' in dot
+    assert "<TABLE" in dot and "red 0.50" in dot
+    # Parallel edges between the same two states share one multi-line label.
+    two = PMM(["a", "b"], ["x", "y"], "a", [Edge("a", "x", "b"), Edge("a", "y", "b")])
+    assert '"a" -> "b" [label="x (n=0)\\ny (n=0)"]' in pmm_to_dot(two)
+    table = cluster_table(sk)
+    assert "p" in table and "4" in table and "blue 0.50" in table
+
+
+@pytest.mark.skipif(shutil.which("dot") is None, reason="graphviz `dot` is not installed")
+def test_render_png_and_svg(tmp_path) -> None:
+    sk = _skills()
+    png = skeleton_picture(sk, tmp_path / "sk.png", title="skills")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    svg = render(sk.pmm, tmp_path / "sub" / "sk.svg")
+    assert "<svg" in svg.read_text()
+    dfa_png = dfa_picture(_b_then_c(), tmp_path / "dfa.png")
+    assert dfa_png.stat().st_size > 100
+    with pytest.raises(ValueError, match="suffixes"):
+        render(sk.pmm, tmp_path / "x.bmp")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dfa.png", "sk.png", "sub"]  # no temporary left
