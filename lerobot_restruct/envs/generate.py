@@ -115,16 +115,27 @@ def rollout_expert(spec: TaskSpec, env: Any, mode: str, seed: int, noise: float)
     """One expert episode: per-step observations, actions and labels, and whether it succeeded.
 
     The stored frame ``t`` pairs the observation and labels *before* action ``t``.
+
+    An expert may define ``demo_outcome(info) -> bool | None`` for demonstrations whose goal is not the
+    env's own success (e.g. ``skill_chain`` demos that do a subset of the skills): ``None`` while the demo
+    goes on, ``True`` / ``False`` when it is complete (succeeded / failed); the episode then ends there.
     """
     obs, info = env.reset(seed=seed)
     expert = make_expert(spec, env, mode, np.random.default_rng([seed, 7]), noise)
+    outcome = getattr(expert, "demo_outcome", None)
     frames: list[dict[str, Any]] = []
     success = False
     for _ in range(env.unwrapped._max_episode_steps):
         action = expert.act(obs, info)
         frames.append({"obs": obs, "labels": info["labels"], "action": action})
         obs, _, terminated, truncated, info = env.step(action)
-        success = success or bool(info["is_success"])
+        if outcome is not None:
+            done = outcome(info)
+            if done is not None:
+                success = bool(done)
+                break
+        else:
+            success = success or bool(info["is_success"])
         if terminated or truncated:
             break
     return {"frames": frames, "success": success, "final_labels": info["labels"]}
