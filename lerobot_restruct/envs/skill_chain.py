@@ -347,6 +347,16 @@ class SkillChainExpert(WaypointExpert):
         """All skills of the list done (their waypoints walked)."""
         return self.current >= len(self.skills) and not self.waypoints
 
+    def demo_outcome(self, info: dict[str, Any] | None = None) -> bool | None:
+        """For dataset generation: ``True`` once the listed skills are done in order, ``False`` as soon as a
+        skill is done that is not the next one of the list, ``None`` while the demo goes on."""
+        env: SkillChainEnv = self.env  # type: ignore[assignment]
+        want = [SKILL_LABELS[s] for s in self.skills]
+        done = env.done
+        if done != want[: len(done)]:
+            return False
+        return True if len(done) == len(want) else None
+
     def plan(self) -> tuple[np.ndarray, float | None, float, bool]:
         env: SkillChainEnv = self.env  # type: ignore[assignment]
         closed = 1.0
