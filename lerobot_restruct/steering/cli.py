@@ -102,12 +102,17 @@ def write_pictures(result: Any, out: Path) -> list[str]:
     """
     from lerobot_restruct.skeleton import GraphvizError, dfa_picture, pmm_to_dot, skeleton_picture
 
-    written = []
+    title = result.formula_text
+    jobs = [
+        ("base_skeleton.png", lambda p: skeleton_picture(result.base_skeleton, p, title="base skeleton")),
+        ("dfa.png", lambda p: dfa_picture(result.dfa, p)),
+        ("steered_skeleton.png", lambda p: skeleton_picture(result.skeleton, p, title=f"steered: {title}")),
+    ]
+    written: list[str] = []
     try:
-        skeleton_picture(result.base_skeleton, out / "base_skeleton.png", title="base skeleton")
-        dfa_picture(result.dfa, out / "dfa.png")
-        skeleton_picture(result.skeleton, out / "steered_skeleton.png", title=f"steered: {result.formula_text}")
-        written = ["base_skeleton.png", "dfa.png", "steered_skeleton.png"]
+        for name, draw in jobs:
+            draw(out / name)
+            written.append(name)
     except GraphvizError as e:
         print(f"warning: pictures not drawn ({e}); writing the DOT sources instead", file=sys.stderr)
         for name in written:

@@ -25,11 +25,12 @@ still judged on the ground-truth labels, never on this grounding.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from lerobot_restruct.logic import Atom, atoms, parse
+from lerobot_restruct.logic import Atom, Formula, Or, atoms, parse
 from lerobot_restruct.skeleton import Skeleton, SkeletonError, refine_cluster
 
 from .errors import GroundingError, SteeringError
@@ -158,12 +159,12 @@ def substitute_atoms(formula: Any, mapping: Mapping[str, Any]) -> Any:
     return dataclasses.replace(formula, **changes) if changes else formula
 
 
-def disjunction(symbols: Iterable[str]) -> Any:
-    """The formula ``s1 | s2 | ...`` (built by the logic layer's own parser, so its AST shape is canonical)."""
+def disjunction(symbols: Iterable[str]) -> Formula:
+    """The formula ``s1 | (s2 | ...)`` over the given symbols (at least one)."""
     names = list(symbols)
     if not names:
         raise SteeringError("a disjunction needs at least one symbol")
-    return parse(" | ".join(names), syntax="standard", alphabet=names)
+    return functools.reduce(lambda acc, name: Or(acc, Atom(name)), names[1:], Atom(names[0]))
 
 
 # ---------------------------------------------------------------------------------------

@@ -246,7 +246,13 @@ def steer_skeleton(
 
 
 def base_skeleton_of(policy: Any) -> Skeleton:
-    """The skeleton a policy runs on, from its config (``config.skeleton`` holds the JSON)."""
+    """The skeleton a policy runs on (its ``skeleton`` attribute, else parsed from ``config.skeleton``).
+
+    Steering never mutates it, so the policy's own object is used without a copy.
+    """
+    sk = getattr(policy, "skeleton", None)
+    if isinstance(sk, Skeleton):
+        return sk
     data = getattr(getattr(policy, "config", None), "skeleton", None)
     if data is None:
         raise SteeringError(
@@ -258,20 +264,24 @@ def base_skeleton_of(policy: Any) -> Skeleton:
 def steer_policy_with_result(policy: Any, preference: str, **kw: Any) -> tuple[Any, SteerResult]:
     """``steer_policy`` that also returns the ``SteerResult`` (for the CLI and reports)."""
     result = steer_skeleton(base_skeleton_of(policy), preference, **kw)
-    # Everything is computed; only now build the new policy (atomicity: the base is untouched above).
-    steered = policy.with_skeleton(result.skeleton)
-    if steered is policy or getattr(steered, "config", None) is getattr(policy, "config", None):
+    # Everything is computed; only now build the new policy (atomicity: nothing above touched the base).
+    # with_skeleton deep-copies the config and the parameters and records the base for unsteer().
+    try:
+        steered = policy.with_skeleton(result.skeleton)
+    except SkeletonError as e:
+        raise SteeringError(f"the steered skeleton does not fit the policy: {e}") from e
+    if steered is policy or steered.config is policy.config:
         raise SteeringError("internal error: with_skeleton must return a new policy with its own config")
     steered.config.skeleton = result.skeleton.to_json()
-    steered._base = getattr(policy, "_base", None) or policy
-    steered._steer_result = result
+    # __dict__, not setattr: nn.Module would register a policy-valued attribute as a submodule.
+    steered.__dict__["_steer_result"] = result
     return steered, result
 
 
 def steer_policy(policy: Any, preference: str, **kw: Any) -> Any:
-    """A steered copy of ``policy``: same (shared, bit-identical) weights, the steered skeleton.
+    """A steered copy of ``policy``: bit-identical weights, the steered skeleton.
 
     Keyword arguments are those of ``steer_skeleton``. The base policy is unchanged, on
-    success and on every error; ``steered._base`` is the original for ``unsteer()``.
+    success and on every error; ``steered.unsteer()`` returns the original policy.
     """
     return steer_policy_with_result(policy, preference, **kw)[0]

@@ -1,0 +1,281 @@
+"""The VLM translator against a real HTTP server on loopback with scripted answers."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+import pytest
+from _steering_skeleton import RED, make_skeleton
+
+from lerobot_restruct.steering.errors import SteeringError, TranslatorError
+from lerobot_restruct.steering.translator import (
+    AnswerError,
+    VLMTranslator,
+    parse_refinement_answer,
+    pick_representatives,
+    resolve_cluster,
+)
+
+YES_TEMPLATE = (
+    "YES\nCluster: c3\nNumber of sub-clusters: 2\n- c3-1: images {a}, criterion: red\n- c3-2: images {b}, criterion: blue"
+)
+
+
+class ScriptedVLM:
+    """An OpenAI-compatible /chat/completions server answering from a script.
+
+    Each script entry is the answer's content (str), or a dict with ``sleep`` (seconds
+    before answering), ``status`` (HTTP status) and/or ``body`` (raw response body).
+    After the script runs out, the last entry repeats. Every request body is recorded.
+    """
+
+    def __init__(self, script: list) -> None:
+        self.script = list(script)
+        self.requests: list[dict] = []
+        self.headers: list[dict] = []
+        vlm = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args: object) -> None:  # keep test output clean
+                pass
+
+            def do_POST(self) -> None:  # noqa: N802 - http.server's naming
+                body = self.rfile.read(int(self.headers["Content-Length"]))
+                vlm.requests.append(json.loads(body))
+                vlm.headers.append(dict(self.headers))
+                entry = vlm.script.pop(0) if len(vlm.script) > 1 else vlm.script[0]
+                if isinstance(entry, str):
+                    entry = {"content": entry}
+                time.sleep(entry.get("sleep", 0.0))
+                status = entry.get("status", 200)
+                raw = entry.get("body")
+                if raw is None:
+                    raw = json.dumps({"choices": [{"message": {"role": "assistant", "content": entry["content"]}}]})
+                data = raw.encode()
+                try:
+                    self.send_response(status)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Length", str(len(data)))
+                    self.end_headers()
+                    self.wfile.write(data)
+                except (BrokenPipeError, ConnectionResetError):  # the client gave up (timeout test)
+                    pass
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.server.daemon_threads = True
+        self.thread = threading.Thread(target=self.server.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True)
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.server.server_address[1]}/v1"
+
+    def __enter__(self) -> ScriptedVLM:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+    def last_user_text(self, i: int) -> str:
+        content = self.requests[i]["messages"][-1]["content"]
+        return content if isinstance(content, str) else " ".join(p.get("text", "") for p in content)
+
+
+def translator(url: str, **kw) -> VLMTranslator:
+    kw.setdefault("max_retries", 2)
+    kw.setdefault("timeout", 5.0)
+    return VLMTranslator(base_url=url, model="test-vlm", api_key="sk-test", **kw)
+
+
+def red_blue_split(sk, n: int = 4) -> tuple[list[int], list[int]]:
+    """1-based representative indices of c3 that are red / blue (features y > 0 are red)."""
+    rows = pick_representatives(sk, "c3", n)
+    red = [i for i, r in enumerate(rows, start=1) if sk.alphabet.features[r][1] > 0]
+    blue = [i for i, r in enumerate(rows, start=1) if sk.alphabet.features[r][1] <= 0]
+    return red, blue
+
+
+# -- strict parsing of query 1 -------------------------------------------------------------
+COUNTS = {"c0": 3, "c1": 4, "c3": 4}
+
+
+def test_refinement_answer_no_and_yes() -> None:
+    assert parse_refinement_answer("NO", COUNTS) is None
+    assert parse_refinement_answer("  no \n", COUNTS) is None
+    r = parse_refinement_answer(
+        "YES\nCluster: C_3\nNumber of sub-clusters: 2\nAssignment (image indices in [1, N]):\n"
+        "- C_3-1: images 1, 3, criterion: the red cube is held\n- C_3-2: images [2, 4], criterion: the blue one",
+        COUNTS,
+    )
+    assert r is not None and r.symbol == "c3" and r.groups == [[1, 3], [2, 4]]
+    assert r.criteria == ["the red cube is held", "the blue one"]
+
+
+@pytest.mark.parametrize(
+    ("answer", "why"),
+    [
+        ("", "empty"),
+        ("Sure! NO", "first line"),
+        ("NO\nbecause nothing differs", "nothing else"),
+        ("YES\nCluster: c7\nNumber of sub-clusters: 2\n- c7-1: images 1, criterion: a\n- c7-2: images 2, criterion: b",
+         "does not exist"),
+        ("YES\nCluster: c3\nNumber of sub-clusters: 1\n- c3-1: images 1, 2, 3, 4, criterion: all", "at least 2"),
+        ("YES\nCluster: c3\nNumber of sub-clusters: 3\n- c3-1: images 1, 2, criterion: a\n- c3-2: images 3, 4, "
+         "criterion: b", "3 but 2"),
+        (YES_TEMPLATE.format(a="1, 2", b="2, 3, 4"), "exactly once"),
+        (YES_TEMPLATE.format(a="1, 2", b="3"), "in no sub-cluster"),
+        (YES_TEMPLATE.format(a="1, 2", b="3, 4, 5"), "outside 1..4"),
+        ("YES\nCluster: c3\nNumber of sub-clusters: 2\n- c3-2: images 1, 2, criterion: a\n- c3-1: images 3, 4, "
+         "criterion: b", "numbered"),
+        ("YES\nCluster: c3\nNumber of sub-clusters: 2\n- c3-1: 1, 2 red\n- c3-2: images 3, 4, criterion: b",
+         "does not match"),
+        ("YES\nCluster: c3\nNumber of sub-clusters: 2\n- c1-1: images 1, 2, criterion: a\n- c3-2: images 3, 4, "
+         "criterion: b", "another cluster"),
+    ],
+)
+def test_refinement_answer_rejects(answer: str, why: str) -> None:
+    with pytest.raises(AnswerError, match=why):
+        parse_refinement_answer(answer, COUNTS)
+
+
+def test_resolve_cluster_names() -> None:
+    syms = ["c0", "c3_1", "c3_2", "noise"]
+    assert resolve_cluster("C_3_1", syms) == "c3_1"
+    assert resolve_cluster("NOISE", syms) == "noise"
+    with pytest.raises(AnswerError, match="does not exist"):
+        resolve_cluster("c3", syms)
+
+
+# -- the two queries over HTTP --------------------------------------------------------------
+def test_no_then_formula() -> None:
+    sk = make_skeleton()
+    before = json.dumps(sk.to_json(), sort_keys=True)
+    with ScriptedVLM(["NO", "G_not_c2"]) as vlm:
+        out = translator(vlm.url).translate("never carry anything", sk)
+    assert out.refinement is None and out.skeleton is sk
+    assert out.formula_text == "G_not_c2" and out.tries == {"cluster refinement": 1, "LTL translation": 1}
+    assert json.dumps(sk.to_json(), sort_keys=True) == before
+    # The request follows the OpenAI chat API and carries the key, the clusters and the preference.
+    req = vlm.requests[0]
+    assert req["model"] == "test-vlm" and req["messages"][0]["role"] == "user"
+    assert vlm.headers[0]["Authorization"] == "Bearer sk-test"
+    prompt = vlm.last_user_text(0)
+    for needle in ("never carry anything", "c0, c1, c2, c3", "[CLUSTER: c3]", "c3 image 4", "Trajectory 1:",
+                   "stack one cube on the green pad", "NO"):
+        assert needle in prompt
+    assert "G_not_X" not in prompt and "not_X" in vlm.last_user_text(1)
+
+
+def test_yes_partition_refines_the_cluster() -> None:
+    sk = make_skeleton()
+    red, blue = red_blue_split(sk)
+    assert red and blue
+    answer = YES_TEMPLATE.format(a=", ".join(map(str, red)), b=", ".join(map(str, blue)))
+    with ScriptedVLM([answer, "F_c3_1"]) as vlm:
+        out = translator(vlm.url).translate("stack the red cube", sk)
+    assert out.refinement is not None and out.refinement.symbol == "c3"
+    assert out.skeleton.alphabet.symbols == ["c0", "c1", "c2", "c3_1", "c3_2"]
+    # Every red stored frame of c3 went to c3_1 (its nearest representatives are red), blue to c3_2.
+    alpha = out.skeleton.alphabet
+    for (ep, _), sym in zip(alpha.feature_frames, alpha.feature_symbols, strict=True):
+        if sym.startswith("c3"):
+            assert sym == ("c3_1" if ep in RED else "c3_2")
+    assert sk.alphabet.symbols == ["c0", "c1", "c2", "c3"]  # the input is untouched
+    # Query 2 runs on the refined alphabet.
+    assert "c3_1, c3_2" in vlm.last_user_text(1)
+
+
+def test_malformed_answers_are_retried_with_a_correction() -> None:
+    sk = make_skeleton()
+    script = [
+        YES_TEMPLATE.format(a="1, 2", b="2, 3, 4"),  # image 2 twice
+        "NO",
+        "The formula is:\nF_c3",  # prose around the formula
+        "F_c9",  # unknown atom
+        "F_c3",
+    ]
+    with ScriptedVLM(script) as vlm:
+        out = translator(vlm.url, max_retries=2).translate("finish the task", sk)
+    assert out.tries == {"cluster refinement": 2, "LTL translation": 3}
+    assert len(vlm.requests) == 5
+    # Each retry sends the bad answer back with what was wrong.
+    assert "exactly once" in vlm.last_user_text(1)
+    assert vlm.requests[1]["messages"][-2] == {"role": "assistant", "content": script[0]}
+    assert "2 lines" in vlm.last_user_text(3)
+    assert "c9" in vlm.last_user_text(4)
+    assert out.formula_text == "F_c3"
+
+
+def test_always_bad_answers_raise_after_max_retries() -> None:
+    sk = make_skeleton()
+    with ScriptedVLM(["Let me think about this. Cluster 3 looks relevant."]) as vlm:
+        with pytest.raises(TranslatorError) as e:
+            translator(vlm.url, max_retries=2).translate("finish the task", sk)
+    assert len(vlm.requests) == 3 and e.value.tries == 3
+    assert e.value.query == "cluster refinement" and len(e.value.answers) == 3
+    msg = str(e.value)
+    assert "cluster refinement" in msg and "3 tries" in msg and "Let me think" in msg
+    assert isinstance(e.value, SteeringError)
+
+
+def test_timeout_raises() -> None:
+    sk = make_skeleton()
+    with ScriptedVLM([{"sleep": 1.5, "content": "NO"}]) as vlm:
+        t0 = time.perf_counter()
+        with pytest.raises(TranslatorError, match="timeout") as e:
+            translator(vlm.url, timeout=0.2, max_retries=1).translate("finish the task", sk)
+        assert time.perf_counter() - t0 < 1.4
+    assert e.value.tries == 2
+
+
+def test_unreachable_endpoint_raises() -> None:
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(TranslatorError, match="cannot reach") as e:
+        translator(f"http://127.0.0.1:{port}/v1", max_retries=1).translate("finish the task", make_skeleton())
+    assert e.value.tries == 2
+
+
+def test_http_errors_and_non_json() -> None:
+    sk = make_skeleton()
+    # An auth error will not change on a retry: reported after one try.
+    with ScriptedVLM([{"status": 401, "body": '{"error": "bad key"}'}]) as vlm:
+        with pytest.raises(TranslatorError, match="HTTP 401") as e:
+            translator(vlm.url).translate("finish the task", sk)
+    assert e.value.tries == 1 and len(vlm.requests) == 1
+    # A server error and a body that is no chat completion are retried.
+    with ScriptedVLM([{"status": 503, "body": "busy"}, {"body": "<html>"}, "NO", "F_c3"]) as vlm:
+        out = translator(vlm.url, max_retries=2).translate("finish the task", sk)
+    assert out.tries["cluster refinement"] == 3 and out.formula_text == "F_c3"
+
+
+def test_configuration_from_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    for name in ("RESTRUCT_VLM_BASE_URL", "OPENAI_BASE_URL", "RESTRUCT_VLM_MODEL", "RESTRUCT_VLM_API_KEY",
+                 "OPENAI_API_KEY"):
+        monkeypatch.delenv(name, raising=False)
+    with pytest.raises(TranslatorError, match="RESTRUCT_VLM_BASE_URL"):
+        VLMTranslator()
+    monkeypatch.setenv("OPENAI_BASE_URL", "http://127.0.0.1:9/v1/")
+    with pytest.raises(TranslatorError, match="RESTRUCT_VLM_MODEL"):
+        VLMTranslator()
+    monkeypatch.setenv("RESTRUCT_VLM_MODEL", "m")
+    monkeypatch.setenv("OPENAI_API_KEY", "k")
+    t = VLMTranslator()
+    assert (t.base_url, t.model, t.api_key) == ("http://127.0.0.1:9/v1", "m", "k")
+    with pytest.raises(TranslatorError, match="http://"):
+        VLMTranslator(base_url="localhost:8000")
+
+
+def test_representatives_spread_over_the_cluster() -> None:
+    sk = make_skeleton()
+    rows = pick_representatives(sk, "c3", 4)
+    assert len(rows) == 4 == len(set(rows))
+    assert all(sk.alphabet.feature_symbols[r] == "c3" for r in rows)
+    red, blue = red_blue_split(sk)
+    assert red and blue  # farthest-point sampling reaches both modes
