@@ -21,7 +21,8 @@ from lerobot_restruct.steering.translator import (
 )
 
 YES_TEMPLATE = (
-    "YES\nCluster: c3\nNumber of sub-clusters: 2\n- c3-1: images {a}, criterion: red\n- c3-2: images {b}, criterion: blue"
+    "YES\nCluster: c3\nNumber of sub-clusters: 2\n"
+    "- c3-1: images {a}, criterion: red\n- c3-2: images {b}, criterion: blue"
 )
 
 

@@ -1,0 +1,126 @@
+"""Grounding task labels to clusters through the skeleton's label table."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from _steering_skeleton import RED, make_skeleton
+
+from lerobot_restruct.logic import Atom, Eventually, Or, evaluate, parse
+from lerobot_restruct.steering.errors import GroundingError, SteeringError
+from lerobot_restruct.steering.grounding import ground_labels, known_labels, label_fractions, substitute_atoms
+
+
+def _frozen(sk) -> str:
+    return json.dumps(sk.to_json(), sort_keys=True)
+
+
+def test_majority_label_becomes_a_disjunction_without_refinement() -> None:
+    sk = make_skeleton()
+    f, out, report = ground_labels("G(gripper_closed -> F blue_on_green)", sk)
+    assert out is sk and report.refined == []
+    assert report.labels["gripper_closed"].clusters == ["c1", "c2"]
+    assert report.labels["blue_on_green"].clusters == ["c3"]  # 60% of c3's frames: a majority
+    assert report.labels["blue_on_green"].precision == pytest.approx(0.6)
+    assert report.labels["blue_on_green"].recall == 1.0
+    assert f == parse("G((c1 | c2) -> F c3)")
+
+
+def test_label_on_no_majority_refines_the_cluster() -> None:
+    sk = make_skeleton()
+    before = _frozen(sk)
+    f, out, report = ground_labels("F red_on_green", sk)
+    assert _frozen(sk) == before  # the base skeleton is never mutated
+    assert report.refined == ["c3"] and report.labels["red_on_green"].refined == "c3"
+    assert out.alphabet.symbols == ["c0", "c1", "c2", "c3_1", "c3_2"]
+    assert f == Eventually(Atom("c3_1"))
+    g = report.labels["red_on_green"]
+    assert g.clusters == ["c3_1"] and g.precision == 1.0 and g.recall == 1.0
+    # The sub-cluster holds exactly the red episodes' c3 frames, in the trajectories too.
+    for tr in out.trajectories:
+        assert ("c3_1" in tr.symbols) == (tr.episode in RED)
+
+
+def test_a_later_split_regrounds_earlier_labels() -> None:
+    # blue_on_green has a majority on c3, but red_on_green splits c3: blue must then ground to c3_2.
+    f, out, report = ground_labels("F blue_on_green & F red_on_green", make_skeleton())
+    assert report.labels["blue_on_green"].clusters == ["c3_2"]
+    assert report.labels["red_on_green"].clusters == ["c3_1"]
+    assert f == parse("F c3_2 & F c3_1")
+    assert any("c3" in line and "split" in line for line in report.lines())
+
+
+def test_threshold_controls_the_majority() -> None:
+    _, out, report = ground_labels("F blue_on_green", make_skeleton(), threshold=0.7)
+    assert report.refined == ["c3"] and report.labels["blue_on_green"].clusters == ["c3_1"]
+    assert label_fractions(out)["c3_1"]["blue_on_green"] == 1.0
+    with pytest.raises(ValueError, match="threshold"):
+        ground_labels("F blue_on_green", make_skeleton(), threshold=0.0)
+
+
+def test_a_label_on_no_frame_is_a_grounding_error() -> None:
+    sk = make_skeleton()
+    before = _frozen(sk)
+    assert "yellow_on_green" in known_labels(sk)
+    with pytest.raises(GroundingError, match="yellow_on_green") as e:
+        ground_labels("F yellow_on_green", sk)
+    assert e.value.label == "yellow_on_green"
+    assert e.value.groundable == ["blue_on_green", "gripper_closed", "red_on_green"]
+    assert "gripper_closed" in str(e.value) and isinstance(e.value, SteeringError)
+    # A name the skeleton has never seen, given as an AST, fails the same way.
+    with pytest.raises(GroundingError, match="purple"):
+        ground_labels(Eventually(Atom("purple")), sk)
+    assert _frozen(sk) == before
+
+
+def test_refinement_needs_stored_labels() -> None:
+    sk = make_skeleton()
+    sk.alphabet.feature_labels = None
+    for tr in sk.trajectories:
+        tr.labels = None
+    with pytest.raises(GroundingError, match="no per-frame labels"):
+        ground_labels("F red_on_green", sk)
+    # A majority label still grounds from the label table alone.
+    f, _, report = ground_labels("F gripper_closed", sk)
+    assert f == parse("F (c1 | c2)") and report.labels["gripper_closed"].precision is None
+
+
+def test_cooccurring_labels_grounded_apart_are_noted() -> None:
+    sk = make_skeleton()
+    # gripper_closed also holds on the first c3 frame of episode 0: too rare to ground to any part of c3.
+    i = next(i for i, ((ep, _), sym) in enumerate(zip(sk.alphabet.feature_frames, sk.alphabet.feature_symbols,
+                                                       strict=True)) if ep == 0 and sym == "c3")
+    sk.alphabet.feature_labels[i].append("gripper_closed")
+    _, _, report = ground_labels("F (gripper_closed & red_on_green)", sk)
+    assert report.labels["gripper_closed"].clusters == ["c1", "c2"]
+    assert report.labels["red_on_green"].clusters == ["c3_1"]
+    assert any("can never hold" in n for n in report.notes)
+    # Where the co-occurrence is a majority of the sub-cluster, the label grounds there too: no note.
+    sk = make_skeleton()
+    for i, ((ep, _), sym) in enumerate(zip(sk.alphabet.feature_frames, sk.alphabet.feature_symbols, strict=True)):
+        if ep == 0 and sym == "c3":
+            sk.alphabet.feature_labels[i].append("gripper_closed")
+    _, _, report = ground_labels("F (gripper_closed & red_on_green)", sk)
+    assert report.labels["gripper_closed"].clusters == ["c1", "c2", "c3_1"] and report.notes == []
+
+
+def test_exact_grounding_preserves_satisfaction_on_every_trajectory() -> None:
+    """Where precision and recall are 1, the cluster formula agrees with the label formula on each demo."""
+    sk = make_skeleton()
+    for text in ("F red_on_green", "G(gripper_closed -> F red_on_green)", "!red_on_green U gripper_closed",
+                 "F (red_on_green & X red_on_green)"):
+        label_f = parse(text)
+        f, out, report = ground_labels(label_f, sk)
+        assert all(g.precision == 1.0 and g.recall == 1.0 for g in report.labels.values())
+        for tr in out.trajectories:
+            labels = [set(x) for x in tr.labels]
+            clusters = [{s} for s in tr.symbols]
+            assert evaluate(label_f, labels) == evaluate(f, clusters), (text, tr.episode)
+
+
+def test_substitute_atoms_walks_the_whole_tree() -> None:
+    f = parse("G(a -> X(b U !a))")
+    g = substitute_atoms(f, {"a": Or(Atom("c1"), Atom("c2"))})
+    assert g == parse("G((c1 | c2) -> X(b U !(c1 | c2)))")
+    assert substitute_atoms(f, {}) is f
