@@ -1,0 +1,194 @@
+"""The steer pipeline on a hand-made skeleton, and steer_policy on a real RestructPolicy (atomicity included)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from _scripted_vlm import ScriptedVLM
+from _steering_skeleton import RED, make_skeleton
+from lerobot.configs import FeatureType, PolicyFeature
+
+from lerobot_restruct.configuration_restruct import RestructConfig
+from lerobot_restruct.modeling_restruct import RestructPolicy
+from lerobot_restruct.skeleton import Skeleton, refine_cluster
+from lerobot_restruct.steering import steer_policy, steer_skeleton
+from lerobot_restruct.steering.errors import GroundingError, PreferenceError, SteeringError, TranslatorError
+from lerobot_restruct.steering.translator import VLMTranslator, pick_representatives
+
+torch.set_num_threads(1)
+
+
+def _frozen(sk: Skeleton) -> str:
+    return json.dumps(sk.to_json(), sort_keys=True)
+
+
+def _episodes_in_actions(sk: Skeleton) -> set[int]:
+    return {item.episode for _, item in sk.pmm.iter_action_items()}
+
+
+@pytest.fixture(autouse=True)
+def _no_vlm_env(monkeypatch: pytest.MonkeyPatch) -> None:
+    for name in ("RESTRUCT_VLM_BASE_URL", "OPENAI_BASE_URL", "RESTRUCT_VLM_MODEL"):
+        monkeypatch.delenv(name, raising=False)
+
+
+# -- steer_skeleton ------------------------------------------------------------------------
+def test_label_preference_keeps_only_satisfying_demos() -> None:
+    sk = make_skeleton()
+    before = _frozen(sk)
+    r = steer_skeleton(sk, "F(red_on_green)")
+    assert _frozen(sk) == before
+    assert r.syntax == "labels" and r.formula_text == "F c3_1"
+    assert sorted(r.replay_result.accepted) == list(RED) and len(r.replay_result.rejected) == 3
+    assert _episodes_in_actions(r.skeleton) == set(RED)  # re-grounded action lists
+    assert r.replay_result.pruned_edges  # the blue branch of the product is gone
+    assert r.dfa.alphabet == tuple(r.skeleton.pmm.alphabet)
+    record = r.skeleton.meta["steering"][-1]
+    assert record["preference"] == "F(red_on_green)" and record["syntax"] == "labels"
+    assert {"parse", "ground", "dfa", "product+replay", "total"} <= set(r.timings)
+    text = r.summary()
+    for needle in ("DFA: 2 states", "product:", "2 accepted, 3 rejected", "pruned edges:", "red_on_green -> c3_1"):
+        assert needle in text
+
+
+def test_cluster_formula_in_both_syntaxes() -> None:
+    sk = refine_cluster(make_skeleton(), "c3", "red_on_green")
+    a = steer_skeleton(sk, "G(c2 -> F c3_1)")
+    b = steer_skeleton(sk, "G(c2_to_F_c3_1)")
+    assert a.syntax == b.syntax == "clusters"
+    assert a.formula == b.formula and a.dfa == b.dfa
+    assert a.skeleton.to_json()["pmm"] == b.skeleton.to_json()["pmm"]
+    assert sorted(a.replay_result.accepted) == list(RED)
+    c = steer_skeleton(sk, "G(c2 -> F c3_1)", syntax="clusters", backend="builtin", ltl_syntax="standard")
+    assert c.dfa == a.dfa
+
+
+def test_without_replay_keeps_the_base_action_lists() -> None:
+    sk = make_skeleton()
+    r = steer_skeleton(sk, "F red_on_green", replay="none")
+    assert r.replay_result.mode == "without_replay" and r.replay_result.pruned_edges == []
+    assert _episodes_in_actions(r.skeleton) == {0, 1, 2, 3, 4}  # the violating demos' actions stay
+    strict = steer_skeleton(sk, "F red_on_green")
+    assert len(r.skeleton.pmm.edges) > len(strict.skeleton.pmm.edges)
+
+
+def test_compositional_replay() -> None:
+    r = steer_skeleton(make_skeleton(), "F red_on_green", replay="compositional")
+    assert r.replay_result.mode == "compositional"
+    assert _episodes_in_actions(r.skeleton) <= {0, 1, 2, 3, 4}
+    assert any(s.startswith("q3") for s in r.skeleton.pmm.accepting or [])
+
+
+ERRORS = [
+    ("F (c3 &", {}, PreferenceError, "not a valid LTLf formula"),
+    ("F c9", {}, PreferenceError, "unknown proposition"),
+    ("F c3 & F red_on_green", {}, PreferenceError, "mixes clusters"),
+    ("F yellow_on_green", {}, GroundingError, "no cluster can ground"),
+    ("F purple", {"syntax": "labels"}, GroundingError, "not a task label"),
+    ("G !c3", {}, SteeringError, "no representative trajectory satisfies"),
+    ("stack the red cube first", {"syntax": "natural"}, TranslatorError, "no VLM endpoint"),
+    ("   ", {}, PreferenceError, "non-empty"),
+]
+
+
+@pytest.mark.parametrize(("preference", "kw", "exc", "match"), ERRORS)
+def test_errors_are_clear_and_change_nothing(preference: str, kw: dict, exc: type, match: str) -> None:
+    sk = make_skeleton()
+    before = _frozen(sk)
+    with pytest.raises(exc, match=match) as e:
+        steer_skeleton(sk, preference, **kw)
+    assert isinstance(e.value, SteeringError)
+    assert _frozen(sk) == before
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(ValueError, match="replay must be one of"):
+        steer_skeleton(make_skeleton(), "F c3", replay="loose")
+    with pytest.raises(ValueError, match="syntax must be one of"):
+        steer_skeleton(make_skeleton(), "F c3", syntax="ltl")
+
+
+def test_natural_language_through_the_vlm() -> None:
+    sk = make_skeleton()
+    rows = pick_representatives(sk, "c3", 4)
+    red = [str(i) for i, r in enumerate(rows, start=1) if sk.alphabet.features[r][1] > 0]
+    blue = [str(i) for i, r in enumerate(rows, start=1) if sk.alphabet.features[r][1] <= 0]
+    split = (
+        "YES\nCluster: c3\nNumber of sub-clusters: 2\n"
+        f"- c3-1: images {', '.join(red)}, criterion: red cube on green\n"
+        f"- c3-2: images {', '.join(blue)}, criterion: blue cube on green"
+    )
+    with ScriptedVLM([split, "F_c3_1"]) as vlm:
+        vlm_t = VLMTranslator(base_url=vlm.url, model="m", timeout=5)
+        r = steer_skeleton(sk, "put the red cube on the green pad", syntax="natural", translator=vlm_t)
+    assert r.syntax == "natural" and r.translation.refinement.symbol == "c3"
+    assert sorted(r.replay_result.accepted) == list(RED)
+    assert "VLM formula: F_c3_1" in r.summary()
+
+
+# -- steer_policy on a real RestructPolicy -----------------------------------------------------
+def _policy(sk: Skeleton) -> RestructPolicy:
+    torch.manual_seed(0)
+    cfg = RestructConfig(
+        skeleton=sk.to_json(),
+        device="cpu",
+        input_features={"observation.state": PolicyFeature(FeatureType.STATE, (2,))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))},
+        encoder_hidden_dims=[16],
+        embed_dim=8,
+        residual_hidden_dims=[16],
+        attention_dim=8,
+    )
+    p = RestructPolicy(cfg)
+    p.eval()
+    return p
+
+
+def _snapshot(p: RestructPolicy) -> tuple[dict[str, torch.Tensor], str]:
+    sd = {k: v.detach().clone() for k, v in p.state_dict().items()}
+    return sd, json.dumps(p.config.skeleton, sort_keys=True)
+
+
+def _unchanged(p: RestructPolicy, snap: tuple[dict[str, torch.Tensor], str]) -> bool:
+    sd, cfg = snap
+    now = p.state_dict()
+    return (
+        sd.keys() == now.keys()
+        and all(torch.equal(sd[k], now[k]) for k in sd)
+        and json.dumps(p.config.skeleton, sort_keys=True) == cfg
+    )
+
+
+def test_steer_policy_same_weights_new_skeleton_and_unsteer() -> None:
+    p = _policy(make_skeleton())
+    snap = _snapshot(p)
+    q = p.steer("F(red_on_green)")
+    assert q is not p and _unchanged(p, snap)
+    params_p = dict(p.named_parameters())
+    for k, v in q.named_parameters():
+        assert torch.equal(v, params_p[k]), k  # the controller is bit-identical
+    assert q.config.skeleton == q.skeleton.to_json() and q.config.skeleton != p.config.skeleton
+    assert q.skeleton.alphabet.symbols == ["c0", "c1", "c2", "c3_1", "c3_2"]
+    assert _episodes_in_actions(q.skeleton) == set(RED)
+    assert q.unsteer() is p and p.unsteer() is p
+    # Not registered as a submodule: the steered policy's state has only its own tensors.
+    assert q.state_dict().keys() == p.state_dict().keys()
+    obs = {"observation.state": torch.tensor(np.array([[0.0, 0.0]], dtype=np.float32))}
+    assert q.select_action(obs).shape == (1, 2)
+    # Steering a steered policy composes; unsteer still returns the original.
+    r = q.steer("G(c2 -> F c3_1)")
+    assert r.unsteer() is p and _unchanged(p, snap)
+
+
+@pytest.mark.parametrize(("preference", "kw", "exc", "match"), ERRORS)
+def test_steer_policy_errors_leave_the_policy_unchanged(preference: str, kw: dict, exc: type, match: str) -> None:
+    p = _policy(make_skeleton())
+    snap = _snapshot(p)
+    skeleton_before = _frozen(p.skeleton)
+    with pytest.raises(exc, match=match):
+        steer_policy(p, preference, **kw)
+    assert _unchanged(p, snap) and _frozen(p.skeleton) == skeleton_before
+    assert p.unsteer() is p
