@@ -116,24 +116,25 @@ def product(pmm: PMM, dfa: DFA) -> PMM:
     """The synchronous product ``pmm x dfa`` (Definition 2.2), reachable and live part only.
 
     Each product edge keeps the probability and (a copy of) the action list of the PMM
-    edge it comes from. ``accepting`` is ``Q x F`` restricted to the built states (see ``product_accepting``). The
+    edge it comes from; the product copies of one PMM edge share their (read-only) items.
+    ``accepting`` is ``Q x F`` restricted to the built states (see ``product_accepting``). The
     inputs are not changed.
 
     Raises:
         SkeletonError: the DFA's alphabet does not contain every PMM symbol.
     """
     states, edges = product_graph(pmm, dfa)
-    actions = {e.key: e.actions for e in pmm.edges}
-    out = [
-        Edge(
-            product_state_name(*src),
-            sym,
-            product_state_name(*dst),
-            p,
-            [_copy_item(a) for a in actions[(src[0], sym, dst[0])]],
-        )
-        for src, sym, dst, p in edges
-    ]
+    base = {e.key: e.actions for e in pmm.edges}
+    # Each base item is copied once; its product copies share the copy (a product of a DFA
+    # with n states would otherwise copy every action list up to n times).
+    copies: dict[tuple[str, str, str], list[ActionItem]] = {}
+    out = []
+    for src, sym, dst, p in edges:
+        key = (src[0], sym, dst[0])
+        items = copies.get(key)
+        if items is None:
+            items = copies[key] = [_copy_item(a) for a in base[key]]
+        out.append(Edge(product_state_name(*src), sym, product_state_name(*dst), p, list(items)))
     names = [product_state_name(*n) for n in states]
     return PMM(names, list(pmm.alphabet), names[0], out, product_accepting(pmm, dfa, states))
 

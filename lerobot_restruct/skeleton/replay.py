@@ -41,7 +41,8 @@ demonstrated *segments* across product states:
 keeping the base action lists (including the actions of preference-violating demos).
 
 All functions are pure: the input skeleton is never mutated; outputs share no mutable
-data with it.
+data with it. Inside one output, action items and trajectory rows share their lists
+(one step traversed from several product states is one item): treat them as read-only.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ from typing import Any, Literal
 from ..logic.dfa import DFA
 from .alphabet import Alphabet
 from .errors import SteeringError
-from .pmm import PMM, Edge, SkeletonError, Trajectory, fill_action_lists
+from .pmm import PMM, ActionItem, Edge, SkeletonError, Trajectory
 from .product import product, product_accepting, product_graph, product_state_name, split_product_state
 from .skeleton import Skeleton
 
@@ -207,17 +208,63 @@ def _run(
 
 
 def _relabel(traj: Trajectory, dfa_path: list[int], t0: int = 0, t1: int | None = None) -> Trajectory:
-    """A copy of steps ``t0..t1`` of ``traj`` whose states are the product states ``(states[t], dfa_path[t - t0])``."""
+    """Steps ``t0..t1`` of ``traj`` with the product states ``(states[t], dfa_path[t - t0])``.
+
+    The rows (actions, features, labels) are shared with ``traj``: callers pass their own copy.
+    """
     t1 = len(traj.symbols) if t1 is None else t1
     return Trajectory(
         episode=traj.episode,
         symbols=traj.symbols[t0:t1],
         states=[product_state_name(q, s) for q, s in zip(traj.states[t0 : t1 + 1], dfa_path, strict=True)],
-        actions=[list(a) for a in traj.actions[t0:t1]],
+        actions=traj.actions[t0:t1],
         frames=traj.frames[t0:t1],
-        features=None if traj.features is None else [list(f) for f in traj.features[t0:t1]],
-        labels=None if traj.labels is None else [list(x) for x in traj.labels[t0:t1]],
+        features=None if traj.features is None else traj.features[t0:t1],
+        labels=None if traj.labels is None else traj.labels[t0:t1],
     )
+
+
+def _own_copy(traj: Trajectory) -> Trajectory:
+    """A copy of ``traj`` sharing nothing with it (the rows that segments of it then share)."""
+    return Trajectory(
+        episode=traj.episode,
+        symbols=list(traj.symbols),
+        states=list(traj.states),
+        actions=[list(a) for a in traj.actions],
+        frames=list(traj.frames),
+        features=None if traj.features is None else [list(f) for f in traj.features],
+        labels=None if traj.labels is None else [list(x) for x in traj.labels],
+    )
+
+
+def _fill(pmm: PMM, trajectories: list[Trajectory]) -> PMM:
+    """``fill_action_lists`` semantics, sharing rows instead of copying them (in place on ``pmm``).
+
+    The action items reuse the (already copied) action and feature rows of the output
+    trajectories, and one step that several segments traverse gets one item. Copying
+    every row per product copy made compositional replay several times slower; the
+    rows belong to the new skeleton only, so the input stays untouched.
+    """
+    by_key = {e.key: e for e in pmm.edges}
+    for e in pmm.edges:
+        e.actions = []
+    items: dict[int, ActionItem] = {}
+    for traj in trajectories:
+        st, feats = traj.states, traj.features
+        for t, sym in enumerate(traj.symbols):
+            edge = by_key.get((st[t], sym, st[t + 1]))
+            if edge is None:
+                raise SkeletonError(
+                    f"trajectory of episode {traj.episode}, step {t}: the PMM has no edge "
+                    f"{st[t]!r} --{sym}--> {st[t + 1]!r}"
+                )
+            row = traj.actions[t]
+            item = items.get(id(row))
+            if item is None:
+                item = ActionItem(row, traj.episode, traj.frames[t], None if feats is None else feats[t])
+                items[id(row)] = item
+            edge.actions.append(item)
+    return pmm
 
 
 # -- assembling the steered skeleton ---------------------------------------------
@@ -366,7 +413,7 @@ def _strict(
 ) -> ReplayResult:
     if not runs:
         raise SteeringError(_no_success_message(dfa, rejected, len(rejected), "strict"), rejected)
-    trajectories = [_relabel(traj, path) for traj, path in runs]
+    trajectories = [_relabel(_own_copy(traj), path) for traj, path in runs]
     counts: Counter[tuple[str, str, str]] = Counter()
     for traj in trajectories:
         st = traj.states
@@ -375,7 +422,7 @@ def _strict(
     all_keys = [(product_state_name(*a), sym, product_state_name(*b)) for a, sym, b, _ in pedges]
     kept = [k for k in all_keys if k in counts]
     pruned = [k for k in all_keys if k not in counts]
-    pmm = fill_action_lists(_steered_pmm(skeleton.pmm, dfa, order, kept, counts), trajectories)
+    pmm = _fill(_steered_pmm(skeleton.pmm, dfa, order, kept, counts), trajectories)
     accepted = [traj.episode for traj, _ in runs]
     record = _record(dfa, "strict", pmm, len(order), len(pedges), accepted, rejected, len(pruned), "accepted")
     return ReplayResult(
@@ -429,18 +476,31 @@ def _compositional(
         if (q, s) in coreach:
             occupiable.setdefault(q, []).append(s)
 
-    segments = [seg for tr in trajs for seg in _segments(tr, dfa, letter, occupiable, kept_keys)]
-    counts: Counter[tuple[str, str, str]] = Counter()
-    for seg in segments:
-        st = seg.states
-        for t, sym in enumerate(seg.symbols):
-            counts[(st[t], sym, st[t + 1])] += 1
+    copies = [_own_copy(tr) for tr in trajs]
+    segments = [seg for tr in copies for seg in _segments(tr, dfa, letter, occupiable, kept_keys)]
+    # Every demonstrated step of a PMM edge is traversed, by exactly one segment, from each
+    # surviving product copy of that edge (runs are one per DFA state). So each kept edge's
+    # action list is its PMM edge's demonstrated steps and its traversal count their number:
+    # built once per PMM edge instead of once per segment step (|S| times fewer dict updates).
+    steps: dict[tuple[str, str, str], list[ActionItem]] = {}
+    for tr in copies:
+        st, feats = tr.states, tr.features
+        for t, sym in enumerate(tr.symbols):
+            key = (st[t], sym, st[t + 1])
+            if key in demonstrated:
+                steps.setdefault(key, []).append(
+                    ActionItem(tr.actions[t], tr.episode, tr.frames[t], None if feats is None else feats[t])
+                )
+    kept_names = {(product_state_name(*a), sym, product_state_name(*b)): (a[0], sym, b[0]) for a, sym, b in kept_keys}
+    counts: Counter[tuple[str, str, str]] = Counter({k: len(steps[b]) for k, b in kept_names.items()})
     # Pruned: every edge of the full product that the stitched graph does not keep.
     full_order, full_edges = product_graph(base, dfa, live)
     all_keys = [(product_state_name(*a), sym, product_state_name(*b)) for a, sym, b, _ in full_edges]
-    kept = [k for k in all_keys if k in counts]
-    pruned = [k for k in all_keys if k not in counts]
-    pmm = fill_action_lists(_steered_pmm(base, dfa, full_order, kept, counts), segments)
+    kept = [k for k in all_keys if k in kept_names]
+    pruned = [k for k in all_keys if k not in kept_names]
+    pmm = _steered_pmm(base, dfa, full_order, kept, counts)
+    for e in pmm.edges:
+        e.actions = list(steps[kept_names[e.key]])
     accepted = sorted({seg.episode for seg in segments})
     record = _record(dfa, "compositional", pmm, n_prod, n_prod_edges, accepted, rejected, len(pruned), "segments")
     return ReplayResult(
@@ -483,8 +543,8 @@ def _segments(
             if s not in active:
                 active[s] = (t, [s])
         nxt: dict[int, tuple[int, list[int]]] = {}
-        # Earlier-started runs first, so a merge keeps the longest run alive.
-        for s, (t0, path) in sorted(active.items(), key=lambda kv: kv[1][0]):
+        # Dict order is start order (new runs are added last), so a merge keeps the longest run alive.
+        for s, (t0, path) in active.items():
             s2 = trans[s][letter[sym]]
             if ((q, s), sym, (q2, s2)) not in kept:
                 emit(t0, path)
@@ -524,7 +584,7 @@ def product_without_replay(skeleton: Skeleton, dfa: DFA) -> ReplayResult:
         else:
             rejected.append(why)
         if len(path) > 1:
-            trajectories.append(_relabel(traj, path, 0, len(path) - 1))
+            trajectories.append(_relabel(_own_copy(traj), path, 0, len(path) - 1))
     record = _record(dfa, "without_replay", pmm, len(pmm.states), len(pmm.edges), accepted, rejected, 0, "prefixes")
     return ReplayResult(
         skeleton=_steered_skeleton(skeleton, pmm, trajectories, record),
