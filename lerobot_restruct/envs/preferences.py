@@ -6,7 +6,8 @@ A label trace is one set of task labels per control step, as the env reports the
 
 from __future__ import annotations
 
-from collections.abc import AbstractSet, Sequence
+from collections.abc import Sequence
+from collections.abc import Set as AbstractSet
 
 
 def satisfies(formula: str, label_trace: Sequence[AbstractSet[str]]) -> bool:
