@@ -1,0 +1,116 @@
+"""``lerobot-restruct steer`` end to end on a saved checkpoint (real processors, real pictures)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+from _steering_skeleton import RED, make_skeleton
+from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
+from lerobot.policies.factory import make_pre_post_processors
+from lerobot.processor import PolicyProcessorPipeline
+
+from lerobot_restruct.configuration_restruct import RestructConfig
+from lerobot_restruct.modeling_restruct import RestructPolicy
+from lerobot_restruct.steering.cli import main
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A pretrained_model folder as lerobot-train writes it: config, weights, processor pipelines."""
+    torch.manual_seed(0)
+    cfg = RestructConfig(
+        skeleton=make_skeleton().to_json(),
+        device="cpu",
+        input_features={"observation.state": PolicyFeature(FeatureType.STATE, (2,))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))},
+        encoder_hidden_dims=[16],
+        embed_dim=8,
+        residual_hidden_dims=[16],
+        attention_dim=8,
+    )
+    out = tmp_path_factory.mktemp("ckpt") / "pretrained_model"
+    RestructPolicy(cfg).save_pretrained(out)
+    stats = {"observation.state": {"mean": torch.zeros(2), "std": torch.ones(2)},
+             "action": {"mean": torch.zeros(2), "std": torch.ones(2)}}
+    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
+    pre.save_pretrained(out)
+    post.save_pretrained(out)
+    return out
+
+
+def test_steer_writes_a_loadable_checkpoint(checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "steered"
+    rc = main([f"--policy.path={checkpoint}", "--preference=F(red_on_green)", f"--output_dir={out}"])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    for needle in ("DFA: 2 states", "product: 5 states", "2 accepted, 3 rejected", "rejected: episode 2",
+                   "pruned edges: 4", "pruned: q", "red_on_green -> c3_1"):
+        assert needle in text
+    for name in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json",
+                 "steering.json", "base_skeleton.png", "dfa.png", "steered_skeleton.png"):
+        assert (out / name).is_file(), name
+    assert (out / "base_skeleton.png").read_bytes()[:4] == b"\x89PNG"
+    # LeRobot's own loaders read it like any other checkpoint (what lerobot-eval does).
+    cfg = PreTrainedConfig.from_pretrained(out)
+    assert cfg.type == "restruct"
+    PolicyProcessorPipeline.from_pretrained(out, config_filename="policy_preprocessor.json")
+    base, steered = RestructPolicy.from_pretrained(checkpoint), RestructPolicy.from_pretrained(out)
+    for k, v in base.state_dict().items():
+        assert torch.equal(v, steered.state_dict()[k]), k
+    assert {i.episode for _, i in steered.skeleton.pmm.iter_action_items()} == set(RED)
+    record = json.loads((out / "steering.json").read_text())
+    assert record["formula"] == "F c3_1" and record["syntax"] == "labels"
+    assert not list(tmp_path.glob(".steered.tmp-*"))
+
+
+def test_without_replay_and_cluster_syntax(checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "o"
+    out.mkdir()  # an existing empty folder is fine
+    rc = main([f"--policy.path={checkpoint}", "--preference=G_not_c0_or_F_c3", "--syntax", "clusters",
+               "--replay", "none", f"--output_dir={out}", "--no_pictures"])
+    assert rc == 0 and "pruned edges: 0" in capsys.readouterr().out
+    assert (out / "config.json").is_file() and not (out / "dfa.png").exists()
+
+
+@pytest.mark.parametrize(
+    ("preference", "extra", "message"),
+    [
+        ("F (c3 &", [], "not a valid LTLf formula"),
+        ("F yellow_on_green", [], "no cluster can ground"),
+        ("G !c3", [], "no representative trajectory satisfies"),
+        ("put red first", ["--syntax", "natural", "--vlm.base_url=http://127.0.0.1:9/v1", "--vlm.model=m",
+                           "--vlm.max_retries=0", "--vlm.timeout=2"], "cannot reach"),
+    ],
+)
+def test_errors_write_nothing(checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture,
+                              preference: str, extra: list[str], message: str) -> None:
+    before = sorted(p.name for p in checkpoint.iterdir())
+    out = tmp_path / "steered"
+    rc = main([f"--policy.path={checkpoint}", f"--preference={preference}", f"--output_dir={out}", *extra])
+    assert rc == 1 and message in capsys.readouterr().err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+    assert sorted(p.name for p in checkpoint.iterdir()) == before
+
+
+def test_refuses_a_non_empty_output_dir(checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "taken"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    rc = main([f"--policy.path={checkpoint}", "--preference=F c3", f"--output_dir={out}"])
+    assert rc == 1 and "not empty" in capsys.readouterr().err
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+
+
+def test_missing_checkpoint_and_help(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    rc = main([f"--policy.path={tmp_path / 'nope'}", "--preference=F c3", f"--output_dir={tmp_path / 'o'}"])
+    assert rc == 1 and capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0 and "examples:" in capsys.readouterr().out
+    shutil.rmtree(tmp_path / "o", ignore_errors=True)
