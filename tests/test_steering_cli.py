@@ -53,7 +53,7 @@ def test_steer_writes_a_loadable_checkpoint(checkpoint: Path, tmp_path: Path, ca
                    "pruned edges: 4", "pruned: q", "red_on_green -> c3_1"):
         assert needle in text
     for name in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json",
-                 "steering.json", "base_skeleton.png", "dfa.png", "steered_skeleton.png"):
+                 "steering.json", "base_skeleton.png", "refined_skeleton.png", "dfa.png", "steered_skeleton.png"):
         assert (out / name).is_file(), name
     assert (out / "base_skeleton.png").read_bytes()[:4] == b"\x89PNG"
     # LeRobot's own loaders read it like any other checkpoint (what lerobot-eval does).

@@ -95,7 +95,7 @@ def copy_processor_files(src: Path, dst: Path) -> list[str]:
 
 
 def write_pictures(result: Any, out: Path) -> list[str]:
-    """``base_skeleton.png``, ``dfa.png``, ``steered_skeleton.png`` into ``out``.
+    """``base_skeleton.png``, ``dfa.png``, ``steered_skeleton.png`` into ``out`` (and ``refined_skeleton.png``).
 
     Without Graphviz the DOT sources are written instead (with a warning): the checkpoint
     itself does not depend on the pictures.
@@ -103,11 +103,15 @@ def write_pictures(result: Any, out: Path) -> list[str]:
     from lerobot_restruct.skeleton import GraphvizError, dfa_picture, pmm_to_dot, skeleton_picture
 
     title = result.formula_text
+    original = result.input_skeleton or result.base_skeleton
     jobs = [
-        ("base_skeleton.png", lambda p: skeleton_picture(result.base_skeleton, p, title="base skeleton")),
+        ("base_skeleton.png", lambda p: skeleton_picture(original, p, title="base skeleton")),
         ("dfa.png", lambda p: dfa_picture(result.dfa, p)),
         ("steered_skeleton.png", lambda p: skeleton_picture(result.skeleton, p, title=f"steered: {title}")),
     ]
+    if result.base_skeleton is not original:  # a cluster was split: show the refined base too
+        jobs.insert(1, ("refined_skeleton.png", lambda p: skeleton_picture(result.base_skeleton, p,
+                                                                           title="base skeleton, refined")))
     written: list[str] = []
     try:
         for name, draw in jobs:
@@ -118,7 +122,7 @@ def write_pictures(result: Any, out: Path) -> list[str]:
         for name in written:
             (out / name).unlink(missing_ok=True)
         written = []
-        for name, sk in (("base_skeleton", result.base_skeleton), ("steered_skeleton", result.skeleton)):
+        for name, sk in (("base_skeleton", original), ("steered_skeleton", result.skeleton)):
             (out / f"{name}.dot").write_text(pmm_to_dot(sk.pmm, sk.alphabet, sk.label_table))
             written.append(f"{name}.dot")
         (out / "dfa.dot").write_text(result.dfa.to_dot())

@@ -47,6 +47,7 @@ class SteerResult:
             pruned edges, DFA and product sizes).
         syntax: what the preference was read as: "clusters", "labels" or "natural".
         base_skeleton: the skeleton the product was taken with (the given one, or a refined copy).
+        input_skeleton: the skeleton given to ``steer_skeleton`` (before any refinement).
         grounding: the label grounding report (``syntax="labels"``), else ``None``.
         translation: the VLM translator's result (``syntax="natural"``), else ``None``.
         timings: milliseconds spent per stage.
@@ -59,12 +60,16 @@ class SteerResult:
     replay_result: ReplayResult
     syntax: str
     base_skeleton: Skeleton
+    input_skeleton: Skeleton | None = None
     grounding: GroundingReport | None = None
     translation: Any = None
     timings: dict[str, float] = field(default_factory=dict)
 
-    def summary(self) -> str:
-        """A multi-line human-readable account (what ``lerobot-restruct steer`` prints)."""
+    def summary(self, max_listed: int = 20) -> str:
+        """A multi-line human-readable account (what ``lerobot-restruct steer`` prints).
+
+        At most ``max_listed`` rejections and pruned edges are listed one per line (then a count).
+        """
         r = self.replay_result
         lines = [f"preference read as: {self.syntax}", f"formula over clusters: {self.formula_text}"]
         if self.grounding is not None:
@@ -83,13 +88,18 @@ class SteerResult:
             f"steered after {r.mode} replay {len(pmm.states)} states / {len(pmm.edges)} edges)"
         )
         lines.append(f"representative trajectories: {len(r.accepted)} accepted, {len(r.rejected)} rejected")
-        for item in r.rejected:
-            lines.append(f"  rejected: {_describe(item)}")
+        lines += _listed("rejected", r.rejected, max_listed)
         lines.append(f"pruned edges: {len(r.pruned_edges)}")
-        for e in r.pruned_edges:
-            lines.append(f"  pruned: {_describe(e)}")
+        lines += _listed("pruned", r.pruned_edges, max_listed)
         lines.append("timings (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in self.timings.items()))
         return "\n".join(lines)
+
+
+def _listed(what: str, items: list[Any], limit: int) -> list[str]:
+    out = [f"  {what}: {_describe(x)}" for x in items[:limit]]
+    if len(items) > limit:
+        out.append(f"  ... and {len(items) - limit} more {what}")
+    return out
 
 
 def _describe(item: Any) -> str:
@@ -239,6 +249,7 @@ def steer_skeleton(
         replay_result=result,
         syntax=resolved,
         base_skeleton=base,
+        input_skeleton=skeleton,
         grounding=grounding,
         translation=translation,
         timings=timings,
