@@ -225,46 +225,16 @@ def _relabel(traj: Trajectory, dfa_path: list[int], t0: int = 0, t1: int | None 
 
 
 def _own_copy(traj: Trajectory) -> Trajectory:
-    """A copy of ``traj`` sharing nothing with it (the rows that segments of it then share)."""
+    """A copy of ``traj`` sharing nothing with it (the rows that its segments and action items then share)."""
     return Trajectory(
         episode=traj.episode,
-        symbols=list(traj.symbols),
-        states=list(traj.states),
-        actions=[list(a) for a in traj.actions],
-        frames=list(traj.frames),
-        features=None if traj.features is None else [list(f) for f in traj.features],
-        labels=None if traj.labels is None else [list(x) for x in traj.labels],
+        symbols=traj.symbols[:],
+        states=traj.states[:],
+        actions=[a[:] for a in traj.actions],
+        frames=traj.frames[:],
+        features=None if traj.features is None else [f[:] for f in traj.features],
+        labels=None if traj.labels is None else [x[:] for x in traj.labels],
     )
-
-
-def _fill(pmm: PMM, trajectories: list[Trajectory]) -> PMM:
-    """``fill_action_lists`` semantics, sharing rows instead of copying them (in place on ``pmm``).
-
-    The action items reuse the (already copied) action and feature rows of the output
-    trajectories, and one step that several segments traverse gets one item. Copying
-    every row per product copy made compositional replay several times slower; the
-    rows belong to the new skeleton only, so the input stays untouched.
-    """
-    by_key = {e.key: e for e in pmm.edges}
-    for e in pmm.edges:
-        e.actions = []
-    items: dict[int, ActionItem] = {}
-    for traj in trajectories:
-        st, feats = traj.states, traj.features
-        for t, sym in enumerate(traj.symbols):
-            edge = by_key.get((st[t], sym, st[t + 1]))
-            if edge is None:
-                raise SkeletonError(
-                    f"trajectory of episode {traj.episode}, step {t}: the PMM has no edge "
-                    f"{st[t]!r} --{sym}--> {st[t + 1]!r}"
-                )
-            row = traj.actions[t]
-            item = items.get(id(row))
-            if item is None:
-                item = ActionItem(row, traj.episode, traj.frames[t], None if feats is None else feats[t])
-                items[id(row)] = item
-            edge.actions.append(item)
-    return pmm
 
 
 # -- assembling the steered skeleton ---------------------------------------------
@@ -414,15 +384,26 @@ def _strict(
     if not runs:
         raise SteeringError(_no_success_message(dfa, rejected, len(rejected), "strict"), rejected)
     trajectories = [_relabel(_own_copy(traj), path) for traj, path in runs]
-    counts: Counter[tuple[str, str, str]] = Counter()
+    # fill_action_lists semantics in one pass that also counts traversals; the items reuse
+    # the rows just copied for the steered trajectories instead of copying them again.
+    steps: dict[tuple[str, str, str], list[ActionItem]] = {}
     for traj in trajectories:
-        st = traj.states
+        st, feats, acts, frames, ep = traj.states, traj.features, traj.actions, traj.frames, traj.episode
         for t, sym in enumerate(traj.symbols):
-            counts[(st[t], sym, st[t + 1])] += 1
+            item = ActionItem(acts[t], ep, frames[t], None if feats is None else feats[t])
+            key = (st[t], sym, st[t + 1])
+            found = steps.get(key)
+            if found is None:
+                steps[key] = [item]
+            else:
+                found.append(item)
+    counts: Counter[tuple[str, str, str]] = Counter({k: len(v) for k, v in steps.items()})
     all_keys = [(product_state_name(*a), sym, product_state_name(*b)) for a, sym, b, _ in pedges]
-    kept = [k for k in all_keys if k in counts]
-    pruned = [k for k in all_keys if k not in counts]
-    pmm = _fill(_steered_pmm(skeleton.pmm, dfa, order, kept, counts), trajectories)
+    kept = [k for k in all_keys if k in steps]
+    pruned = [k for k in all_keys if k not in steps]
+    pmm = _steered_pmm(skeleton.pmm, dfa, order, kept, counts)
+    for e in pmm.edges:
+        e.actions = steps[e.key]
     accepted = [traj.episode for traj, _ in runs]
     record = _record(dfa, "strict", pmm, len(order), len(pedges), accepted, rejected, len(pruned), "accepted")
     return ReplayResult(
