@@ -249,6 +249,25 @@ def test_steering_error_lists_where_each_trajectory_was_rejected() -> None:
     assert _dump(sk) == before
 
 
+def test_unsatisfiable_preference_and_unknown_steps_are_diagnosed() -> None:
+    sk = _branching()
+    false = DFA(("0", "1", "2"), ((0, 0, 0),), frozenset(), 0, "false")
+    assert product(sk.pmm, false).edges == []
+    with pytest.raises(SteeringError, match="DFA's initial state is dead") as info:
+        replay(sk, false)
+    assert {r.kind for r in info.value.rejections} == {"dead"}
+    with pytest.raises(SteeringError, match="no stitching"):
+        replay(sk, false, mode="compositional")
+    # A recorded step over an edge the PMM lacks, and a trajectory not starting in q0.
+    odd = sk.copy()
+    odd.trajectories[0].states[3] = "q2"
+    odd.trajectories.append(_traj(7, "1", ["q1", "q1"]))
+    r = replay(odd, _never_c2())
+    kinds = {x.episode: (x.kind, x.step, x.state) for x in r.rejected}
+    assert kinds[0] == ("no_edge", 2, "q0|s0") and kinds[7] == ("bad_start", 0, "q1|s0")
+    assert r.accepted == [2]
+
+
 def test_replay_rejects_unknown_mode() -> None:
     with pytest.raises(ValueError, match="replay mode 'loose'"):
         replay(_branching(), _never_c2(), mode="loose")  # type: ignore[arg-type]
