@@ -15,8 +15,9 @@ after ``DFA.minimize``'s canonical numbering, equal objects):
   of the formula all behave alike, so each state is progressed once per atom
   of the formula plus once for "none of them", and the result is expanded to
   the full alphabet.
-* ``spot``: Spot 2.13 (``spot.from_ltlf`` + ``translate`` + ``to_finite``), then
-  a subset construction over the one-hot letters read off its BDD edge guards.
+* ``spot``: Spot 2.13 (``spot.from_ltlf`` + ``translate`` to a Büchi automaton), then
+  a subset construction over the one-hot letters read off its BDD edge guards,
+  with the end-of-trace acceptance computed from the automaton's '!alive' lassos.
 
 Both follow the empty-trace convention of :mod:`.semantics`: the initial state
 accepts iff ``empty_trace_value(f)`` (Spot never accepts the empty trace, so
@@ -408,25 +409,30 @@ def _compile_spot(f: Formula, letters: tuple[str, ...], used: list[str]) -> DFA:
     from spot import buddy
 
     names = {a: f"p{i}" for i, a in enumerate(used)}
+    # from_ltlf encodes a finite trace as an infinite word: 'alive' holds on the trace, then never again.
     ltl = spot.from_ltlf(spot.formula(to_spot_syntax(f, names)), "alive")
-    aut = spot.to_finite(spot.translate(ltl, "buchi", "sbacc", "deterministic"), "alive")
+    aut = spot.translate(ltl, "buchi", "sbacc", "deterministic")
     bdict = aut.get_dict()
     aut_vars = {str(ap): bdict.varnum(ap) for ap in aut.ap()}
+    alive = buddy.bdd_ithvar(aut_vars["alive"]) if "alive" in aut_vars else buddy.bddtrue
+    dead = buddy.bdd_nithvar(aut_vars["alive"]) if "alive" in aut_vars else buddy.bddtrue
     n_classes = _class_count(letters, used)
-    # Letter class k: p_k true and every other proposition false; the last class: all false.
+    # Letter class k: alive, p_k true and every other proposition false; the last class: all false.
     letter_bdds = []
     for k in range(n_classes):
-        b = buddy.bddtrue
+        b = alive
         for name, var in aut_vars.items():
-            b = b & (buddy.bdd_ithvar(var) if name == f"p{k}" else buddy.bdd_nithvar(var))
+            if name != "alive":
+                b = b & (buddy.bdd_ithvar(var) if name == f"p{k}" else buddy.bdd_nithvar(var))
         letter_bdds.append(b)
-    edges: list[list[tuple[int, object]]] = [[] for _ in range(aut.num_states())]
-    for s in range(aut.num_states()):
+    n = aut.num_states()
+    edges: list[list[tuple[int, object]]] = [[] for _ in range(n)]
+    for s in range(n):
         for e in aut.out(s):
             edges[s].append((e.dst, e.cond))
-    spot_accepting = {s for s in range(aut.num_states()) if aut.state_is_accepting(s)}
+    end_accepting = _spot_end_accepting(aut, edges, dead, buddy.bddfalse)
 
-    # Subset construction over the one-hot letters (Spot's output is usually, not always, deterministic).
+    # Subset construction over the one-hot letters: Spot's automaton is usually, not always, deterministic.
     # State 0 is a copy of Spot's initial state whose acceptance follows our empty-trace convention.
     start = frozenset({aut.get_init_state_number()})
     ids: dict[frozenset[int], int] = {}
@@ -439,7 +445,7 @@ def _compile_spot(f: Formula, letters: tuple[str, ...], used: list[str]) -> DFA:
         if i is None:
             i = ids[subset] = len(subsets)
             subsets.append(subset)
-            if subset & spot_accepting:
+            if subset & end_accepting:
                 accepting.add(i)
         return i
 
@@ -453,6 +459,51 @@ def _compile_spot(f: Formula, letters: tuple[str, ...], used: list[str]) -> DFA:
         rows.append(row)
         k += 1
     return _expand(letters, used, rows, accepting, f)
+
+
+def _spot_end_accepting(aut: object, edges: list[list[tuple[int, object]]], dead: object, false: object) -> set[int]:
+    """States where the finite trace may end: an accepting run on the '!alive' suffix starts there.
+
+    We compute this ourselves rather than call ``spot.to_finite``, which is only right when
+    the Büchi automaton has a particular shape: with nondeterministic automata (e.g. from
+    ``translate(..., "low")``) it rejected words that the formula accepts. Here: the
+    '!alive' edges form a graph; the trace may end in ``q`` iff from ``q`` that graph reaches
+    an accepting state lying on one of its cycles (a Büchi lasso).
+    """
+    n = len(edges)
+    acc = aut.acc()  # type: ignore[attr-defined]
+    if acc.is_t():
+        buchi = set(range(n))
+    elif acc.is_f():
+        return set()
+    else:
+        buchi = {s for s in range(n) if aut.state_is_accepting(s)}  # type: ignore[attr-defined]
+    succ: list[list[int]] = [[d for d, cond in edges[s] if (cond & dead) != false] for s in range(n)]
+    pred: list[list[int]] = [[] for _ in range(n)]
+    for s in range(n):
+        for d in succ[s]:
+            pred[d].append(s)
+    on_cycle = set()
+    for q in buchi:
+        seen: set[int] = set()
+        stack = list(succ[q])
+        while stack:
+            s = stack.pop()
+            if s == q:
+                on_cycle.add(q)
+                break
+            if s not in seen:
+                seen.add(s)
+                stack.extend(succ[s])
+    good = set(on_cycle)
+    stack = list(on_cycle)
+    while stack:
+        s = stack.pop()
+        for p in pred[s]:
+            if p not in good:
+                good.add(p)
+                stack.append(p)
+    return good
 
 
 def compile_dfa(formula: Formula | str, alphabet: Sequence[str], backend: Backend = "auto") -> DFA:
