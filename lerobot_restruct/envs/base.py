@@ -209,7 +209,7 @@ class TabletopEnv(gym.Env):
   <worldbody>
     <light pos="0 -0.4 1.2" dir="0 0.3 -1" diffuse="0.8 0.8 0.8"/>
     <light pos="0.5 0.5 1.0" dir="-0.4 -0.4 -1" diffuse="0.3 0.3 0.3"/>
-    <camera name="front" pos="0.0 -0.75 0.55" xyaxes="1 0 0 0 0.6 0.8" fovy="50"/>
+    <camera name="front" pos="0.0 -0.62 0.5" xyaxes="1 0 0 0 0.6 0.8" fovy="45"/>
     <camera name="top" pos="0 0 1.0" xyaxes="1 0 0 0 1 0" fovy="45"/>
     <geom name="table" type="box" pos="0 0 {TABLE_Z - 0.02}" size="0.5 0.5 0.02" material="table"
           friction="0.8 0.01 0.0001"/>

@@ -1,7 +1,7 @@
 """``stack_cube``: stack a red and a green cube, either one on top (the paper's StackCube (Fixed)).
 
-The two cubes start at fixed positions on either side of the gripper (red at y = -0.12 m, green at
-y = +0.12 m). Success: one cube rests on the other, centred within half a cube width, is static, and
+The two cubes start at fixed positions on either side of the gripper (red at x = -0.12 m, green at
+x = +0.12 m). Success: one cube rests on the other, centred within half a cube width, is static, and
 no finger touches it. Modes: ``red_on_green`` and ``green_on_red``.
 """
 
@@ -15,8 +15,8 @@ from .base import TabletopEnv, WaypointExpert, rgba
 from .registry import Preference, register_task
 
 HALF = 0.02  # cube half size (4 cm cubes)
-RED_XY = (0.0, -0.12)
-GREEN_XY = (0.0, 0.12)
+RED_XY = (-0.12, 0.0)
+GREEN_XY = (0.12, 0.0)
 STATIC_SPEED = 0.02  # m/s: below this the top cube counts as static
 LIFT_HEIGHT = 0.015  # cube centre this far above its resting height counts as lifted
 
