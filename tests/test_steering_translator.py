@@ -218,3 +218,49 @@ def test_representatives_spread_over_the_cluster() -> None:
     assert all(sk.alphabet.feature_symbols[r] == "c3" for r in rows)
     red, blue = red_blue_split(sk)
     assert red and blue  # farthest-point sampling reaches both modes
+
+
+def test_images_from_the_dataset_are_sent(tmp_path) -> None:
+    """With a dataset that has observation.image, each cluster's representatives go out as PNG data URLs."""
+    import base64
+    import io
+
+    import numpy as np
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from PIL import Image
+
+    sk = make_skeleton()
+    root = tmp_path / "ds"
+    ds = LeRobotDataset.create(
+        "local/images", fps=10, root=root, use_videos=False,
+        features={
+            "observation.state": {"dtype": "float32", "shape": (2,), "names": None},
+            "observation.image": {"dtype": "image", "shape": (8, 8, 3), "names": ["height", "width", "channels"]},
+            "action": {"dtype": "float32", "shape": (2,), "names": None},
+        },
+    )
+    for tr in sk.trajectories:
+        for t in range(len(tr)):
+            # The image encodes (episode, frame): red channel = episode * 40, green = frame * 20.
+            img = np.zeros((8, 8, 3), np.uint8)
+            img[..., 0], img[..., 1] = tr.episode * 40, t * 20
+            ds.add_frame({"observation.state": np.asarray(tr.features[t], np.float32), "observation.image": img,
+                          "action": np.asarray(tr.actions[t], np.float32), "task": "stack"})
+        ds.save_episode()
+    ds.finalize()
+    with ScriptedVLM(["NO", "F_c3"]) as vlm:
+        translator(vlm.url, dataset_root=root, images_per_cluster=3).translate("finish", sk)
+    content = vlm.requests[0]["messages"][0]["content"]
+    assert isinstance(content, list)
+    urls = [p["image_url"]["url"] for p in content if p["type"] == "image_url"]
+    # N = 3 images per cluster, except c0, whose stored states are all identical: one representative.
+    assert len(urls) == 1 + 3 * 3
+    assert all(u.startswith("data:image/png;base64,") for u in urls)
+    # The c3 images are the frames of the representatives picked for c3, in order.
+    rows = pick_representatives(sk, "c3", 3)
+    for url, row in zip(urls[-3:], rows, strict=True):
+        ep, frame = sk.alphabet.feature_frames[row]
+        px = np.asarray(Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1]))))
+        assert tuple(px[0, 0, :2]) == (ep * 40, frame * 20)
+    texts = " ".join(p.get("text", "") for p in content)
+    assert "[IMAGES: c3]" in texts and "c3 image 3:" in texts
