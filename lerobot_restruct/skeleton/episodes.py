@@ -1,0 +1,72 @@
+"""``EpisodeArrays``: one demonstration as plain arrays, the input of skeleton extraction.
+
+Both readers of demonstrations produce it: ``skeleton.extract.extract_from_dataset``
+(any LeRobotDataset v3) and ``envs.generate.load_episodes`` (our own datasets).
+numpy only, so the skeleton layer does not depend on LeRobot's dataset classes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .pmm import SkeletonError
+
+
+@dataclass
+class EpisodeArrays:
+    """One episode's per-step arrays.
+
+    Attributes:
+        episode_index: the dataset's episode index (kept in action items and trajectories).
+        observations: ``(T, D)`` raw state feature per step, the concatenation of the
+            observation keys in order (e.g. ``[observation.state, observation.environment_state]``).
+        actions: ``(T, A)`` action taken at each step.
+        frame_index: ``(T,)`` frame index of each step inside the episode.
+        labels: per-step sets of ground-truth task labels, or ``None`` if the dataset has none.
+        images: ``(T, H, W, 3)`` uint8 camera frames, or ``None`` (only image features need them).
+    """
+
+    episode_index: int
+    observations: np.ndarray
+    actions: np.ndarray
+    frame_index: np.ndarray
+    labels: list[frozenset[str]] | None = None
+    images: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.observations = np.asarray(self.observations, dtype=np.float32)
+        self.actions = np.asarray(self.actions, dtype=np.float32)
+        self.frame_index = np.asarray(self.frame_index, dtype=np.int64)
+        if self.observations.ndim == 1:
+            self.observations = self.observations[:, None]
+        if self.actions.ndim == 1:
+            self.actions = self.actions[:, None]
+
+    def __len__(self) -> int:
+        return len(self.observations)
+
+    def validate(self) -> EpisodeArrays:
+        """Check shapes and finiteness; raise ``SkeletonError`` saying what is wrong."""
+        where = f"episode {self.episode_index}"
+        n = len(self.observations)
+        if n == 0:
+            raise SkeletonError(f"{where} has no steps; drop empty episodes before extraction")
+        if self.observations.ndim != 2:
+            raise SkeletonError(f"{where}: observations must be (T, D), got shape {self.observations.shape}")
+        if self.actions.ndim != 2 or len(self.actions) != n:
+            raise SkeletonError(
+                f"{where}: {n} observations but actions of shape {self.actions.shape}; expected ({n}, A)"
+            )
+        if self.frame_index.shape != (n,):
+            raise SkeletonError(f"{where}: frame_index has shape {self.frame_index.shape}, expected ({n},)")
+        if self.labels is not None and len(self.labels) != n:
+            raise SkeletonError(f"{where}: {n} steps but {len(self.labels)} label sets")
+        if self.images is not None and (self.images.ndim != 4 or len(self.images) != n):
+            raise SkeletonError(f"{where}: images must be (T, H, W, C) with T={n}, got shape {self.images.shape}")
+        if not np.isfinite(self.observations).all():
+            raise SkeletonError(f"{where}: observations contain NaN or inf")
+        if not np.isfinite(self.actions).all():
+            raise SkeletonError(f"{where}: actions contain NaN or inf")
+        return self

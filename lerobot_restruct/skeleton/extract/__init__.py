@@ -1,0 +1,34 @@
+"""ENAP-style skeleton extraction from demonstrations (``lerobot-restruct extract``).
+
+``extract_skeleton(episodes, config)`` learns the alphabet (HDBSCAN), the history RNN and the
+L*-style PMM, and returns a ``Skeleton``; ``extract_from_dataset(root)`` reads a LeRobotDataset v3
+first. torch is used only for the history RNN and the image encoder.
+"""
+
+from __future__ import annotations
+
+from .config import ExtractionConfig
+from .pipeline import ExtractionResult, extract, extract_skeleton
+
+
+def __getattr__(name: str):  # lazy: reading datasets pulls pandas/pyarrow, the CLI pulls argparse
+    if name in ("extract_from_dataset", "load_dataset_episodes"):
+        from . import dataset
+
+        return getattr(dataset, name)
+    if name == "main":
+        from .cli import main
+
+        return main
+    raise AttributeError(name)
+
+
+__all__ = [
+    "ExtractionConfig",
+    "ExtractionResult",
+    "extract",
+    "extract_from_dataset",
+    "extract_skeleton",
+    "load_dataset_episodes",
+    "main",
+]

@@ -1,0 +1,184 @@
+"""``ExtractionConfig``: every setting of skeleton extraction, ENAP's defaults where ENAP has one.
+
+Pure stdlib dataclass of JSON-able scalars so that draccus can encode it as the nested
+field ``RestructConfig.extraction`` of the policy's ``config.json``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+FEATURE_TYPES = ("state", "image")
+ACTION_SCALES = ("maxabs", "none")
+
+
+@dataclass
+class ExtractionConfig:
+    """Settings of ENAP-style skeleton extraction (alphabet, history RNN, L*-style PMM, trajectories).
+
+    Features:
+        feature_type: ``"state"`` (z-scored ``observation.state`` + ``observation.environment_state``)
+            or ``"image"`` (bottleneck of a conv autoencoder trained on the dataset's own frames).
+        std_floor: smallest per-dimension std used by the z-score, so constant dims do not divide by 0.
+
+    Alphabet (HDBSCAN, ENAP's defaults):
+        min_cluster_size_fraction, min_cluster_size_floor: ``min_cluster_size =
+            max(floor, round(fraction * N))`` with N the number of clustered frames (ENAP: 0.035, 10).
+        min_samples_fraction, min_samples_floor: ``min_samples = max(floor, round(fraction *
+            min_cluster_size))`` (ENAP: 0.25, 2).
+        cluster_selection_epsilon: HDBSCAN's epsilon (ENAP: 0.05).
+        max_cluster_points: HDBSCAN runs on at most this many frames (an evenly spaced,
+            deterministic subsample); the other frames get the symbol of their nearest clustered
+            frame. Keeps extraction on 100 demos within its time budget; 0 = cluster all frames.
+        max_stored_features: at most this many normalised features are stored in the alphabet
+            for 1-NN assignment (deterministic subsample stratified by symbol).
+
+    History RNN (ENAP: embedding 16, hidden 64, margin 0.5, batch 512, 32 epochs x 128 steps, Adam 3e-4):
+        rnn_embedding_dim, rnn_hidden_dim: sizes of the symbol embedding and of the plain RNN.
+        contrastive_margin: the phase-aware term is ``relu(margin - d)`` when the symbol changes,
+            ``d`` when it stays, with ``d = 1 - cos(h_t, h_t+1)``.
+        contrastive_weight, action_loss_weight, symbol_loss_weight: weights of the three loss terms.
+        rnn_batch_size: steps per optimiser step (whole episodes are drawn until this many steps).
+        rnn_epochs, rnn_steps_per_epoch: the training length. Shrunk from ENAP's 32 x 128 to
+            12 x 32 so that 100 demos extract in under 2 minutes on 2 CPU cores; the cosine
+            learning-rate schedule spans all steps, as in ENAP.
+        rnn_lr: Adam learning rate (ENAP: 3e-4).
+        prioritized_replay: draw episodes with probability proportional to their last loss
+            (ENAP's prioritised replay) instead of uniformly.
+
+    L*-style PMM extraction (ENAP: tau 0.6, tolerance 0.3, first 10 episodes):
+        cosine_threshold: a hidden state joins a state representative if their cosine
+            similarity is at least this (leader clustering).
+        center_hidden: subtract the mean hidden state before cosines, so that the common
+            component of all tanh states does not make every pair look similar.
+        action_consistent_states: a hidden state joins a representative only if, when both read
+            the same symbol, their actions are within the tolerance (L* tells rows apart by their
+            outputs); without it, states that look alike but act differently merge.
+        action_tolerance: a state survives the equivalence check if one of its stored actions
+            for the symbol is within this L2 distance of the demonstrated action (in the scaled
+            action space, see ``action_scale``).
+        action_scale: ``"maxabs"`` divides each action dim by its largest magnitude in the data
+            (ENAP's actions live in [-1, 1]); ``"none"`` uses raw actions for the tolerance.
+        max_rounds: at most this many closedness/counterexample rounds.
+        clean_passes: the loop stops after this many consecutive equivalence passes without
+            a counterexample (ENAP: two).
+        pmm_episodes: the number of (first) training episodes used to build the PMM; 0 = all.
+            Delta is then re-estimated by replaying all episodes.
+        merge_initial_run: the initial state absorbs the first run of symbols of each episode,
+            so q0 is itself a self-looping phase rather than a one-step state before it.
+        min_edge_count: edges traversed fewer times than this in the final replay are pruned
+            (their steps then stay in place); 1 keeps every traversed edge.
+
+    Representative trajectories (paper: 1/50 to 1/10 of the demos):
+        representative_fraction, representative_min: keep ``max(min, ceil(fraction * N))``
+            episodes (all if fewer), drawn with the seed.
+        prune_unrepresented: drop edges no representative trajectory traverses (they would
+            have empty action lists, and the controller attends over the active edge's list),
+            then renormalise and keep the reachable part.
+
+    Image encoder (only for ``feature_type="image"``; ENAP's PCA to 10 dims):
+        image_size: frames are resized to this square size before encoding.
+        image_latent_dim: bottleneck size of the autoencoder.
+        image_epochs, image_batch_size, image_lr: autoencoder training.
+        image_pca_dims: PCA of the bottleneck to this many dims (0 = none).
+
+    Reproducibility:
+        seed: seeds numpy and torch; the same seed and data give the same skeleton JSON.
+        num_threads: torch intra-op threads (1 keeps shared CPUs usable and results exact).
+    """
+
+    feature_type: str = "state"
+    std_floor: float = 1e-6
+
+    min_cluster_size_fraction: float = 0.035
+    min_cluster_size_floor: int = 10
+    min_samples_fraction: float = 0.25
+    min_samples_floor: int = 2
+    cluster_selection_epsilon: float = 0.05
+    max_cluster_points: int = 8000
+    max_stored_features: int = 5000
+
+    rnn_embedding_dim: int = 16
+    rnn_hidden_dim: int = 64
+    contrastive_margin: float = 0.5
+    contrastive_weight: float = 1.0
+    action_loss_weight: float = 1.0
+    symbol_loss_weight: float = 1.0
+    rnn_batch_size: int = 512
+    rnn_epochs: int = 12
+    rnn_steps_per_epoch: int = 32
+    rnn_lr: float = 3e-3
+    prioritized_replay: bool = True
+
+    cosine_threshold: float = 0.6
+    center_hidden: bool = True
+    action_consistent_states: bool = True
+    action_tolerance: float = 0.3
+    action_scale: str = "maxabs"
+    max_rounds: int = 50
+    clean_passes: int = 2
+    pmm_episodes: int = 10
+    merge_initial_run: bool = True
+    min_edge_count: int = 1
+
+    representative_fraction: float = 0.1
+    representative_min: int = 10
+    prune_unrepresented: bool = True
+
+    image_size: int = 64
+    image_latent_dim: int = 32
+    image_epochs: int = 5
+    image_batch_size: int = 64
+    image_lr: float = 1e-3
+    image_pca_dims: int = 10
+
+    seed: int = 0
+    num_threads: int = 1
+
+    def validate(self) -> ExtractionConfig:
+        """Raise ``ValueError`` naming the first bad setting."""
+        if self.feature_type not in FEATURE_TYPES:
+            raise ValueError(f"extraction.feature_type must be one of {FEATURE_TYPES}, got {self.feature_type!r}")
+        if self.action_scale not in ACTION_SCALES:
+            raise ValueError(f"extraction.action_scale must be one of {ACTION_SCALES}, got {self.action_scale!r}")
+        positive = (
+            "min_cluster_size_floor", "min_samples_floor", "max_stored_features", "rnn_embedding_dim",
+            "rnn_hidden_dim", "rnn_batch_size", "rnn_epochs", "rnn_steps_per_epoch", "max_rounds",
+            "clean_passes", "representative_min", "image_size", "image_latent_dim", "image_epochs",
+            "image_batch_size", "num_threads", "min_edge_count",
+        )
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"extraction.{name} must be >= 1, got {getattr(self, name)}")
+        nonneg = ("max_cluster_points", "pmm_episodes", "image_pca_dims", "cluster_selection_epsilon",
+                  "contrastive_weight", "action_loss_weight", "symbol_loss_weight")
+        for name in nonneg:
+            if getattr(self, name) < 0:
+                raise ValueError(f"extraction.{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 < self.representative_fraction <= 1.0:
+            raise ValueError(
+                f"extraction.representative_fraction must be in (0, 1], got {self.representative_fraction}"
+            )
+        if not -1.0 <= self.cosine_threshold <= 1.0:
+            raise ValueError(f"extraction.cosine_threshold must be in [-1, 1], got {self.cosine_threshold}")
+        for name in ("min_cluster_size_fraction", "min_samples_fraction", "rnn_lr", "action_tolerance", "std_floor",
+                     "image_lr"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"extraction.{name} must be > 0, got {getattr(self, name)}")
+        if 0 < self.max_cluster_points < self.min_cluster_size_floor:
+            raise ValueError("extraction.max_cluster_points must be 0 (no cap) or >= min_cluster_size_floor")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict of the settings (for ``Skeleton.meta``)."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ExtractionConfig:
+        """Inverse of ``to_dict``; unknown keys are an error (a typo would otherwise be ignored)."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown extraction settings {unknown}; valid ones are {sorted(names)}")
+        return cls(**d).validate()

@@ -1,0 +1,247 @@
+"""Skeleton extraction end to end: episodes -> alphabet -> history RNN -> L*-style PMM -> ``Skeleton``."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from ..episodes import EpisodeArrays
+from ..pmm import PMM, Edge, SkeletonError, Trajectory, fill_action_lists
+from ..skeleton import Skeleton
+from .alphabet_fit import AlphabetFit, fit_alphabet, label_table
+from .config import ExtractionConfig
+from .lstar import ExtractedMachine, extract_machine
+from .rnn import RNNResult, train_history_rnn
+
+DEFAULT_FEATURE_KEYS = ["observation.state", "observation.environment_state"]
+
+
+@dataclass
+class ExtractionResult:
+    """Everything extraction produced: the skeleton, plus what is needed to inspect or reuse it.
+
+    Attributes:
+        skeleton: the extracted ``Skeleton`` (what the policy stores).
+        fit: the alphabet fit (per-frame normalised features and symbols).
+        machine: the integer-form machine with the replayed paths of all episodes.
+        rnn: the trained history RNN and its hidden states.
+        image_encoder_state: for ``feature_type="image"``, the encoder's architecture
+            arguments and state dict (also stored in ``skeleton.meta["image_encoder"]``).
+        timings: seconds spent per stage.
+    """
+
+    skeleton: Skeleton
+    fit: AlphabetFit
+    machine: ExtractedMachine
+    rnn: RNNResult
+    image_encoder_state: dict[str, Any] | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def _check_episodes(episodes: Sequence[EpisodeArrays]) -> None:
+    if len(episodes) == 0:
+        raise SkeletonError("no episodes given; extraction needs at least one demonstration")
+    dims = {(ep.observations.shape[1], ep.actions.shape[1]) for ep in episodes}
+    for ep in episodes:
+        ep.validate()
+    if len(dims) > 1:
+        raise SkeletonError(f"episodes disagree on (observation dim, action dim): {sorted(dims)}")
+    idx = [ep.episode_index for ep in episodes]
+    if len(set(idx)) != len(idx):
+        raise SkeletonError("episode indices are not unique; each EpisodeArrays needs its own episode_index")
+    with_labels = {ep.labels is not None for ep in episodes}
+    if len(with_labels) > 1:
+        raise SkeletonError("some episodes have labels and some do not; give labels for all or none")
+
+
+def _scale_actions(actions: Sequence[np.ndarray], mode: str) -> list[np.ndarray]:
+    """Actions in the space of the action tolerance (``maxabs``: each dim divided by its max magnitude)."""
+    if mode == "none":
+        return [a.astype(np.float32) for a in actions]
+    scale = np.max(np.abs(np.concatenate(actions)), axis=0)
+    scale = np.where(scale > 1e-8, scale, 1.0)
+    return [(a / scale).astype(np.float32) for a in actions]
+
+
+def choose_representatives(n: int, config: ExtractionConfig) -> list[int]:
+    """Indices (sorted) of the representative episodes: ``max(min, ceil(fraction n))`` drawn with the seed."""
+    k = min(n, max(config.representative_min, math.ceil(config.representative_fraction * n)))
+    rng = np.random.default_rng(config.seed)
+    return sorted(int(i) for i in rng.choice(n, size=k, replace=False))
+
+
+def extract(
+    episodes: Sequence[EpisodeArrays],
+    config: ExtractionConfig | None = None,
+    feature_keys: Sequence[str] | None = None,
+    label_names: Sequence[str] | None = None,
+    progress: bool = True,
+    dataset: dict[str, Any] | None = None,
+) -> ExtractionResult:
+    """Extract the skeleton and return it with the intermediate results (see ``extract_skeleton``)."""
+    config = (config or ExtractionConfig()).validate()
+    episodes = list(episodes)
+    _check_episodes(episodes)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    stages = tqdm(total=4, desc="extract skeleton", disable=not progress)
+
+    lengths = [len(ep) for ep in episodes]
+    ep_rows = np.concatenate([np.full(n, ep.episode_index) for n, ep in zip(lengths, episodes, strict=True)])
+    frame_rows = np.concatenate([ep.frame_index for ep in episodes])
+    labels = None if episodes[0].labels is None else [lab for ep in episodes for lab in ep.labels]
+    image_state: dict[str, Any] | None = None
+    if config.feature_type == "image":
+        from .image_encoder import encode_episodes
+
+        raw, image_state = encode_episodes(episodes, config, progress=progress)
+        keys = ["observation.image"] if feature_keys is None else list(feature_keys)
+    else:
+        raw = np.concatenate([ep.observations for ep in episodes])
+        keys = list(DEFAULT_FEATURE_KEYS if feature_keys is None else feature_keys)
+    stages.set_postfix_str("alphabet (HDBSCAN)")
+    fit = fit_alphabet(raw, config, ep_rows, frame_rows, labels)
+    timings["alphabet"] = time.perf_counter() - t0
+    stages.update(1)
+
+    bounds = np.cumsum([0, *lengths])
+    sym_eps = [fit.symbols[bounds[i] : bounds[i + 1]] for i in range(len(episodes))]
+    z_eps = [fit.z[bounds[i] : bounds[i + 1]] for i in range(len(episodes))]
+    scaled = _scale_actions([ep.actions for ep in episodes], config.action_scale)
+
+    t1 = time.perf_counter()
+    stages.set_postfix_str("history RNN")
+    rnn = train_history_rnn(sym_eps, scaled, len(fit.alphabet.symbols), config, progress=progress)
+    timings["rnn"] = time.perf_counter() - t1
+    stages.update(1)
+
+    t2 = time.perf_counter()
+    stages.set_postfix_str("L* PMM")
+    machine = extract_machine(sym_eps, scaled, rnn.hidden, config, progress=progress)
+    timings["lstar"] = time.perf_counter() - t2
+    stages.update(1)
+
+    t3 = time.perf_counter()
+    stages.set_postfix_str("trajectories")
+    symbols = fit.alphabet.symbols
+    reps = choose_representatives(len(episodes), config)
+    counts = dict(machine.counts)
+    if config.prune_unrepresented:
+        used = {
+            (int(machine.paths[i][t]), int(s), int(machine.paths[i][t + 1]))
+            for i in reps
+            for t, s in enumerate(sym_eps[i])
+        }
+        counts = {k: c for k, c in counts.items() if k in used}
+    totals: dict[tuple[int, int], int] = {}
+    for (q, s, _), c in counts.items():
+        totals[(q, s)] = totals.get((q, s), 0) + c
+    reachable = _reachable(counts)
+    name = {q: f"q{k}" for k, q in enumerate(reachable)}
+    edges = [
+        Edge(name[q], symbols[s], name[nq], probability=c / totals[(q, s)])
+        for (q, s, nq), c in sorted(counts.items(), key=lambda kv: (reachable.index(kv[0][0]), kv[0][1], kv[0][2]))
+        if q in name
+    ]
+    pmm = PMM(states=[name[q] for q in reachable], alphabet=list(symbols), initial="q0", edges=edges)
+    trajectories = []
+    for i in reps:
+        ep = episodes[i]
+        trajectories.append(
+            Trajectory(
+                episode=ep.episode_index,
+                symbols=[symbols[int(s)] for s in sym_eps[i]],
+                states=[name[int(q)] for q in machine.paths[i]],
+                actions=ep.actions.astype(float).tolist(),
+                frames=[int(f) for f in ep.frame_index],
+                features=z_eps[i].astype(float).tolist(),
+                labels=None if ep.labels is None else [sorted(lab) for lab in ep.labels],
+            )
+        )
+    fill_action_lists(pmm, trajectories)
+    pmm.validate()
+    names = list(label_names) if label_names is not None else sorted(set().union(*labels)) if labels else []
+    meta: dict[str, Any] = {
+        "extractor": "enap-lstar",
+        "seed": config.seed,
+        "config": config.to_dict(),
+        "dataset": dataset or {},
+        "label_names": names,
+        "counts": {
+            "episodes": len(episodes),
+            "frames": int(sum(lengths)),
+            "clusters": sum(1 for s in symbols if s != "noise"),
+            "noise_frames": int(np.sum(np.asarray(symbols)[fit.symbols] == "noise")),
+            "hdbscan_min_cluster_size": fit.min_cluster_size,
+            "hdbscan_min_samples": fit.min_samples,
+            "clustered_frames": fit.clustered,
+            "representatives": machine.representatives,
+            "lstar_rounds": machine.rounds,
+            "lstar_counterexample_prefixes": machine.counterexamples,
+            "lstar_converged": machine.converged,
+            "replay_stay_steps": machine.stay_steps,
+            "states": len(pmm.states),
+            "edges": len(pmm.edges),
+            "representative_episodes": [episodes[i].episode_index for i in reps],
+            "rnn_final_loss": rnn.losses[-1] if rnn.losses else None,
+        },
+    }
+    if image_state is not None:
+        meta["image_encoder"] = image_state
+    skeleton = Skeleton(
+        pmm=pmm,
+        alphabet=fit.alphabet,
+        trajectories=trajectories,
+        label_table=label_table(symbols, fit.symbols, labels, names),
+        feature_keys=keys,
+        meta=meta,
+    ).validate()
+    timings["trajectories"] = time.perf_counter() - t3
+    timings["total"] = time.perf_counter() - t0
+    stages.update(1)
+    stages.close()
+    return ExtractionResult(skeleton, fit, machine, rnn, image_state, timings)
+
+
+def _reachable(counts: dict[tuple[int, int, int], int]) -> list[int]:
+    out: dict[int, list[int]] = {}
+    for q, _, nq in sorted(counts):
+        out.setdefault(q, []).append(nq)
+    order, seen, i = [0], {0}, 0
+    while i < len(order):
+        for nq in out.get(order[i], []):
+            if nq not in seen:
+                seen.add(nq)
+                order.append(nq)
+        i += 1
+    return order
+
+
+def extract_skeleton(
+    episodes: Sequence[EpisodeArrays],
+    config: ExtractionConfig | None = None,
+    feature_keys: Sequence[str] | None = None,
+    label_names: Sequence[str] | None = None,
+    progress: bool = True,
+) -> Skeleton:
+    """Learn the skeleton from demonstrations as ENAP does.
+
+    Args:
+        episodes: the demonstrations (raw state features, actions, frames, optional labels/images).
+        config: extraction settings (``ExtractionConfig()`` = ENAP's defaults).
+        feature_keys: the observation keys concatenated into ``observations`` (recorded in the
+            skeleton so the policy builds the same feature); defaults to state + environment state.
+        label_names: all task-label names (columns of the label table); defaults to those seen.
+        progress: show progress bars.
+
+    Returns:
+        the ``Skeleton``: PMM with per-edge action lists from the representative trajectories,
+        alphabet with stored 1-NN features, trajectories, label table and provenance in ``meta``.
+    """
+    return extract(episodes, config, feature_keys, label_names, progress).skeleton
