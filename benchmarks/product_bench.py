@@ -5,8 +5,9 @@ Usage:
 
 The skeleton is a random PMM walked by random trajectories that dwell in each state
 (self-loops) before moving on, with 7-D actions and 16-D features on every action item,
-as extraction produces. Each row times one call (median of ``--repeat``, after a warm-up)
-of ``product``, ``replay`` (strict / compositional) or ``product_without_replay`` for a
+as extraction produces. Each row times one call (median of ``--repeat`` after a warm-up;
+wall-clock and process CPU time, which a shared, loaded machine disturbs less) of
+``product``, ``replay`` (strict / compositional) or ``product_without_replay`` for a
 hand-built DFA: ``G !c<k>`` (2 states; ``c<k>`` is the symbol the fewest trajectories read),
 ``F(c3 & F c7)`` (3 states) and a 10-state DFA counting visits to ``c1`` modulo 10.
 """
@@ -103,14 +104,16 @@ def preferences(sk: Skeleton) -> list[DFA]:
     ]
 
 
-def _time(fn: Callable[[], Any], repeat: int) -> tuple[float, Any]:
+def _time(fn: Callable[[], Any], repeat: int) -> tuple[float, float, Any]:
+    """Median wall-clock and process-CPU milliseconds of ``fn`` (CPU time is less disturbed by a shared box)."""
     out = fn()  # warm-up
-    times = []
+    wall, cpu = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
-        times.append((time.perf_counter() - t0) * 1000)
-    return statistics.median(times), out
+        wall.append((time.perf_counter() - t0) * 1000)
+        cpu.append((time.process_time() - c0) * 1000)
+    return statistics.median(wall), statistics.median(cpu), out
 
 
 def product_replay_table(
@@ -122,7 +125,7 @@ def product_replay_table(
         f"skeleton: {len(sk.pmm.states)} states, {len(sk.pmm.alphabet)} symbols, {len(sk.pmm.edges)} edges, "
         f"{len(sk.trajectories)} trajectories x {n_steps} steps, {sk.pmm.num_actions()} action items"
     )
-    rows = [("preference", "DFA", "operation", "product states", "kept states", "accepted", "median ms")]
+    rows = [("preference", "DFA", "operation", "product states", "kept states", "accepted", "wall ms", "CPU ms")]
     for dfa in preferences(sk):
         ops: list[tuple[str, Callable[[], Any]]] = [
             ("product", lambda d=dfa: product(sk.pmm, d)),
@@ -132,15 +135,17 @@ def product_replay_table(
         ]
         for name, fn in ops:
             try:
-                ms, out = _time(fn, repeat)
+                ms, cpu, out = _time(fn, repeat)
             except SteeringError:
-                rows.append((dfa.formula or "", str(dfa.num_states), name, "-", "-", "0 (SteeringError)", "-"))
+                rows.append((dfa.formula or "", str(dfa.num_states), name, "-", "-", "0 (SteeringError)", "-", "-"))
                 continue
             if isinstance(out, PMM):
                 n_prod, kept, acc = len(out.states), len(out.states), "-"
             else:
                 n_prod, kept, acc = out.product_states, len(out.skeleton.pmm.states), str(len(out.accepted))
-            rows.append((dfa.formula or "", str(dfa.num_states), name, str(n_prod), str(kept), acc, f"{ms:.1f}"))
+            rows.append(
+                (dfa.formula or "", str(dfa.num_states), name, str(n_prod), str(kept), acc, f"{ms:.1f}", f"{cpu:.1f}")
+            )
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = [" | ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
     lines.insert(1, "-|-".join("-" * w for w in widths))
