@@ -192,3 +192,16 @@ def test_steer_policy_errors_leave_the_policy_unchanged(preference: str, kw: dic
         steer_policy(p, preference, **kw)
     assert _unchanged(p, snap) and _frozen(p.skeleton) == skeleton_before
     assert p.unsteer() is p
+
+
+def test_auto_reads_text_as_natural_language_only_when_a_vlm_is_offered() -> None:
+    sk = make_skeleton()
+    with pytest.raises(PreferenceError, match="syntax='natural'"):
+        steer_skeleton(sk, "finish the task")
+    with ScriptedVLM(["NO", "F_c3"]) as vlm:
+        r = steer_skeleton(sk, "finish the task", vlm={"base_url": vlm.url, "model": "m", "timeout": 5})
+        assert r.syntax == "natural" and r.formula_text == "F c3"
+        # A formula is still a formula when a VLM is offered: no request is made.
+        n = len(vlm.requests)
+        assert steer_skeleton(sk, "F c3", vlm={"base_url": vlm.url, "model": "m"}).syntax == "clusters"
+        assert len(vlm.requests) == n

@@ -174,6 +174,7 @@ def steer_skeleton(
     backend: str = "auto",
     ltl_syntax: str = "auto",
     threshold: float = 0.5,
+    vlm: dict[str, Any] | None = None,
 ) -> SteerResult:
     """Steer ``skeleton`` by ``preference``; the given skeleton is never modified.
 
@@ -182,13 +183,16 @@ def steer_skeleton(
         preference: LTLf over clusters or task labels (either surface syntax), or natural
             language (``syntax="natural"``).
         syntax: what the preference's propositions are: "clusters", "labels", "natural", or
-            "auto" (clusters or labels, from its atoms; never natural language).
+            "auto": clusters or labels, from its atoms; natural language only when a
+            translator (or ``vlm``) is given and the text does not parse as a formula.
         replay: "strict" or "compositional" replay of the representative trajectories, or
             "none" (the paper's "w/o Replay" ablation: product only, base action lists kept).
-        translator: a ``VLMTranslator`` (required for ``syntax="natural"``).
+        translator: a ``VLMTranslator`` for natural language (default: one built from ``vlm``,
+            else from the environment variables, see ``VLMTranslator``).
         backend: DFA compiler backend ("auto", "spot", "builtin").
         ltl_syntax: the formula's surface syntax: "auto", "standard" or "vlm".
         threshold: label-grounding majority threshold (see ``ground_labels``).
+        vlm: keyword arguments of ``VLMTranslator`` (``base_url``, ``model``, ``api_key``, ...).
 
     Raises:
         PreferenceError, GroundingError, TranslatorError, SteeringError: see ``errors.py``.
@@ -203,11 +207,19 @@ def steer_skeleton(
     grounding = None
     translation = None
     base = skeleton
+    if syntax == "auto" and (translator is not None or vlm is not None):
+        # A VLM was offered: text that is no formula is read as natural language.
+        try:
+            _parse_preference(preference, syntax, skeleton, ltl_syntax)
+        except PreferenceError as e:
+            if isinstance(e.__cause__, LTLfParseError):
+                syntax = "natural"
     if syntax == "natural":
         if translator is None:
             from .translator import VLMTranslator
 
-            translator = VLMTranslator()  # from the environment; raises TranslatorError if unconfigured
+            # From ``vlm`` and the environment; raises TranslatorError if no endpoint is configured.
+            translator = VLMTranslator(**(vlm or {}))
         translation = translator.translate(preference, skeleton)
         formula, base, resolved = translation.formula, translation.skeleton, "natural"
         timings["translate"] = 1e3 * (time.perf_counter() - t0)
