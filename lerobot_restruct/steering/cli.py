@@ -162,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
         args.preference,
         syntax=args.syntax,
         replay=args.replay,
-        translator=_translator(args, args.syntax == "natural"),
+        translator=_translator(args, args.syntax == "natural" or (args.syntax == "auto" and bool(args.vlm_base_url))),
         backend=args.backend,
         ltl_syntax=args.ltl_syntax,
         threshold=args.threshold,
