@@ -474,6 +474,18 @@ def test_dot_has_merged_edge_labels_accepting_states_and_cluster_table() -> None
     assert '"a" -> "b" [label="x (n=0)\\ny (n=0)"]' in pmm_to_dot(two)
     table = cluster_table(sk)
     assert "p" in table and "4" in table and "blue 0.50" in table
+    # Many parallel symbols are summarised so big skeletons stay readable.
+    many = PMM(["a", "b"], [f"c{k}" for k in range(9)], "a", [Edge("a", f"c{k}", "b") for k in range(9)])
+    assert "+4 more (n=0)" in pmm_to_dot(many) and "c4 (n=0)" in pmm_to_dot(many)
+
+
+def test_render_without_graphviz_says_how_to_install(monkeypatch, tmp_path) -> None:
+    from lerobot_restruct.skeleton import GraphvizError, draw
+
+    monkeypatch.setattr(draw.shutil, "which", lambda name: None)
+    with pytest.raises(GraphvizError, match=r"apt-get install graphviz"):
+        render(_skills().pmm, tmp_path / "x.png")
+    assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.skipif(shutil.which("dot") is None, reason="graphviz `dot` is not installed")

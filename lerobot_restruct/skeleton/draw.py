@@ -21,11 +21,12 @@ from pathlib import Path
 
 from ..logic.dfa import DFA
 from .alphabet import Alphabet
-from .pmm import PMM
+from .pmm import PMM, Edge
 from .skeleton import Skeleton
 
 RENDER_FORMATS = {".png": "png", ".svg": "svg", ".pdf": "pdf"}
 TOP_LABELS = 3  # labels shown per cluster; more clutters the table
+MAX_EDGE_LINES = 6  # symbols listed on one merged edge before "+k more"
 RENDER_TIMEOUT_S = 120
 
 
@@ -96,14 +97,15 @@ def pmm_to_dot(
         shape = "doublecircle" if q in accepting else "circle"
         lines.append(f"  {_q(q)} [shape={shape}];")
     lines.append(f"  __start -> {_q(pmm.initial)};")
-    groups: dict[tuple[str, str], list[str]] = {}
+    groups: dict[tuple[str, str], list[Edge]] = {}
     order = {s: i for i, s in enumerate(pmm.alphabet)}
     for e in sorted(pmm.edges, key=lambda e: (order.get(e.symbol, len(order)), e.symbol)):
-        text = f"{e.symbol} (n={len(e.actions)}"
-        if e.probability < 1.0 - 1e-9:
-            text += f", p={e.probability:.2f}"
-        groups.setdefault((e.source, e.target), []).append(text + ")")
-    for (src, dst), texts in groups.items():
+        groups.setdefault((e.source, e.target), []).append(e)
+    for (src, dst), group in groups.items():
+        texts = [_edge_text(e) for e in group[: MAX_EDGE_LINES if len(group) <= MAX_EDGE_LINES else MAX_EDGE_LINES - 1]]
+        rest = group[len(texts) :]
+        if rest:
+            texts.append(f"+{len(rest)} more (n={sum(len(e.actions) for e in rest)})")
         lines.append(f"  {_q(src)} -> {_q(dst)} [label={_q(chr(10).join(texts))}];")
     if alphabet is not None or label_table:
         symbols = list(pmm.alphabet)
@@ -117,6 +119,13 @@ def pmm_to_dot(
         lines.append(f"  __clusters [shape=plaintext, fontsize=10, label=<{table}>];")
     lines.append("}")
     return "\n".join(lines)
+
+
+def _edge_text(e: Edge) -> str:
+    """``c3 (n=42)``, with ``p=..`` where the transition is not deterministic."""
+    if e.probability < 1.0 - 1e-9:
+        return f"{e.symbol} (n={len(e.actions)}, p={e.probability:.2f})"
+    return f"{e.symbol} (n={len(e.actions)})"
 
 
 def render(dot_or_pmm: str | PMM, path: str | Path) -> Path:

@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import copy
 from collections import Counter, deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal
 
 from ..logic.dfa import DFA
@@ -134,7 +134,6 @@ class ReplayResult:
     product_edges: int = 0
     mode: str = "strict"
     segments: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def summary(self) -> str:
         """One line for logs and CLIs."""
