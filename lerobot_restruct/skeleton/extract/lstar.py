@@ -137,7 +137,8 @@ def extract_machine(
         """Closedness: every step's hidden state of the build demos is within tau of (and consistent
         with) a representative; a step that is not opens a new state and its prefix joins S."""
         for e in build:
-            for t in range(len(units[e])):
+            # t = 0 is the empty prefix: q0 by definition (every demo starts there, whatever it does first).
+            for t in range(1, len(units[e])):
                 step = step_of(e, t)
                 j, sim = nearest(units[e][t], step)
                 if sim < tau:
@@ -149,7 +150,7 @@ def extract_machine(
                     rep_out[j].setdefault(step[0], step[1])
 
     def assign(e: int) -> np.ndarray:
-        return np.asarray([nearest(units[e][t], step_of(e, t))[0] for t in range(len(units[e]))])
+        return np.asarray([0] + [nearest(units[e][t], step_of(e, t))[0] for t in range(1, len(units[e]))])
 
     rounds = counterexamples = clean = 0
     converged = False

@@ -44,6 +44,26 @@ class ExtractionResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
+def as_episode_arrays(ep: object) -> EpisodeArrays:
+    """``ep`` as an ``EpisodeArrays``: itself, or built from an object with the same attributes
+    (e.g. ``envs.generate.EpisodeArrays``, which exposes ``observations``/``actions``/``images``)."""
+    if isinstance(ep, EpisodeArrays):
+        return ep
+    try:
+        return EpisodeArrays(
+            episode_index=int(ep.episode_index),  # type: ignore[attr-defined]
+            observations=np.asarray(ep.observations),  # type: ignore[attr-defined]
+            actions=np.asarray(ep.actions),  # type: ignore[attr-defined]
+            frame_index=np.asarray(ep.frame_index),  # type: ignore[attr-defined]
+            labels=None if getattr(ep, "labels", None) is None else [frozenset(x) for x in ep.labels],  # type: ignore[attr-defined]
+            images=getattr(ep, "images", None),
+        )
+    except AttributeError as e:
+        raise SkeletonError(
+            f"cannot read an episode from {type(ep).__name__}: {e}; pass skeleton.episodes.EpisodeArrays"
+        ) from None
+
+
 def _check_episodes(episodes: Sequence[EpisodeArrays]) -> None:
     if len(episodes) == 0:
         raise SkeletonError("no episodes given; extraction needs at least one demonstration")
@@ -86,7 +106,7 @@ def extract(
 ) -> ExtractionResult:
     """Extract the skeleton and return it with the intermediate results (see ``extract_skeleton``)."""
     config = (config or ExtractionConfig()).validate()
-    episodes = list(episodes)
+    episodes = [as_episode_arrays(ep) for ep in episodes]
     _check_episodes(episodes)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()

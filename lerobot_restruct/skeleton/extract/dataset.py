@@ -1,0 +1,163 @@
+"""Read any LeRobotDataset v3 into ``EpisodeArrays`` and extract its skeleton.
+
+The v3 layout (``lerobot/datasets/utils.py``): ``meta/info.json`` lists the features;
+frames live in ``data/chunk-XXX/file-XXX.parquet`` with one row per frame and the
+columns ``episode_index``, ``frame_index``, and one column per feature. Reading the
+parquet files with pyarrow is much faster than iterating a ``LeRobotDataset`` (which
+decodes and converts every item to torch), and it needs no hub access.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..episodes import EpisodeArrays
+from ..pmm import SkeletonError
+from ..skeleton import Skeleton
+from .config import ExtractionConfig
+from .pipeline import DEFAULT_FEATURE_KEYS, extract
+
+IMAGE_KEYS_PREFERRED = ("observation.image", "observation.images.front", "observation.images.top")
+
+
+def _image_key(features: dict) -> str | None:
+    images = [k for k, v in features.items() if v.get("dtype") in ("image", "video")]
+    for k in IMAGE_KEYS_PREFERRED:
+        if k in images:
+            return k
+    return sorted(images)[0] if images else None
+
+
+def load_dataset_episodes(
+    root: str | Path,
+    episodes: Sequence[int] | None = None,
+    with_images: bool = False,
+) -> tuple[list[EpisodeArrays], list[str], list[str]]:
+    """Read a LeRobotDataset v3 folder into per-episode arrays.
+
+    Args:
+        root: the dataset root (holding ``meta/info.json`` and ``data/``).
+        episodes: episode indices to read (default all).
+        with_images: also decode the camera frames (for image features).
+
+    Returns:
+        ``(episodes, feature_keys, label_names)``: ``feature_keys`` are the state keys found
+        (``observation.state`` and/or ``observation.environment_state``, concatenated in that
+        order); ``label_names`` are the ``names`` of a ``labels`` feature (empty if absent).
+    """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    root = Path(root).expanduser()
+    info_path = root / "meta" / "info.json"
+    if not info_path.is_file():
+        raise SkeletonError(f"{root} is not a LeRobotDataset v3 folder: {info_path} does not exist")
+    info = json.loads(info_path.read_text())
+    feats: dict = info.get("features", {})
+    keys = [k for k in DEFAULT_FEATURE_KEYS if k in feats]
+    if not keys and not with_images:
+        raise SkeletonError(
+            f"{root}: the dataset has neither 'observation.state' nor 'observation.environment_state' "
+            f"(features: {sorted(feats)}); use feature_type='image' for an image-only dataset"
+        )
+    if "action" not in feats:
+        raise SkeletonError(f"{root}: the dataset has no 'action' feature (features: {sorted(feats)})")
+    image_key = _image_key(feats) if with_images else None
+    if with_images and image_key is None:
+        raise SkeletonError(f"{root}: feature_type='image' but the dataset has no image feature")
+    if image_key is not None and feats[image_key]["dtype"] == "video":
+        raise SkeletonError(
+            f"{root}: {image_key!r} is stored as video; image features need frames stored as images "
+            "(LeRobotDataset.create(..., use_videos=False))"
+        )
+    label_names: list[str] = []
+    if "labels" in feats:
+        names = feats["labels"].get("names")
+        if isinstance(names, dict):  # LeRobot also allows {"axes": [...]} style names
+            names = next(iter(names.values()), [])
+        label_names = [str(n) for n in names or []]
+    files = sorted((root / "data").glob("chunk-*/file-*.parquet"))
+    if not files:
+        raise SkeletonError(f"{root}: no parquet files matching data/chunk-*/file-*.parquet")
+    columns = ["episode_index", "frame_index", "action", *keys]
+    if label_names:
+        columns.append("labels")
+    if image_key is not None:
+        columns.append(image_key)
+    wanted = None if episodes is None else {int(e) for e in episodes}
+    parts = []
+    for f in files:
+        table = pq.read_table(f, columns=columns)
+        if wanted is not None:
+            table = table.filter(pc.is_in(table["episode_index"], value_set=pa.array(sorted(wanted))))
+        if table.num_rows:
+            parts.append(table.to_pandas())
+    if not parts:
+        raise SkeletonError(f"{root}: none of the requested episodes {sorted(wanted or [])} is in the dataset")
+    import pandas as pd
+
+    df = pd.concat(parts, ignore_index=True).sort_values(["episode_index", "frame_index"], kind="stable")
+    if wanted is not None:
+        missing = sorted(wanted - set(df["episode_index"].unique().tolist()))
+        if missing:
+            raise SkeletonError(f"{root}: episodes {missing} are not in the dataset")
+
+    def stack(col: str) -> np.ndarray:
+        return np.stack(df[col].to_numpy()).astype(np.float32).reshape(len(df), -1)
+
+    obs = np.concatenate([stack(k) for k in keys], axis=1) if keys else np.zeros((len(df), 0), np.float32)
+    act = stack("action")
+    lab = stack("labels") if label_names else None
+    imgs = None
+    if image_key is not None:
+        from PIL import Image
+
+        imgs = np.stack([np.asarray(Image.open(io.BytesIO(v["bytes"])).convert("RGB")) for v in df[image_key]])
+    ep_col = df["episode_index"].to_numpy()
+    fr_col = df["frame_index"].to_numpy()
+    out: list[EpisodeArrays] = []
+    for e in np.unique(ep_col):
+        sel = np.flatnonzero(ep_col == e)
+        labels = None
+        if lab is not None:
+            labels = [frozenset(n for n, v in zip(label_names, lab[j], strict=True) if v > 0.5) for j in sel]
+        out.append(
+            EpisodeArrays(
+                episode_index=int(e),
+                observations=obs[sel],
+                actions=act[sel],
+                frame_index=fr_col[sel],
+                labels=labels,
+                images=None if imgs is None else imgs[sel],
+            )
+        )
+    return out, keys, label_names
+
+
+def extract_from_dataset(
+    root: str | Path,
+    repo_id: str | None = None,
+    config: ExtractionConfig | None = None,
+    episodes: Sequence[int] | None = None,
+    progress: bool = True,
+) -> Skeleton:
+    """Read the LeRobotDataset v3 at ``root`` and extract its skeleton (see ``extract_skeleton``).
+
+    Args:
+        root: dataset folder.
+        repo_id: the dataset's repo id, recorded in ``skeleton.meta["dataset"]`` (the folder is read as is).
+        config: extraction settings.
+        episodes: episode indices to use (default all).
+        progress: show progress bars.
+    """
+    config = (config or ExtractionConfig()).validate()
+    eps, keys, label_names = load_dataset_episodes(root, episodes, with_images=config.feature_type == "image")
+    dataset = {"root": str(Path(root).expanduser().resolve()), "repo_id": repo_id, "episodes": len(eps)}
+    feature_keys = keys if config.feature_type == "state" else None
+    return extract(eps, config, feature_keys, label_names or None, progress, dataset=dataset).skeleton
