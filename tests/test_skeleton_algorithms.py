@@ -11,6 +11,8 @@ from collections import deque
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from lerobot_restruct.logic import DFA
 from lerobot_restruct.skeleton import (
@@ -500,3 +502,61 @@ def test_render_png_and_svg(tmp_path) -> None:
     with pytest.raises(ValueError, match="suffixes"):
         render(sk.pmm, tmp_path / "x.bmp")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dfa.png", "sk.png", "sub"]  # no temporary left
+
+
+# -- properties on random skeletons and DFAs ----------------------------------------------------
+
+
+@st.composite
+def _random_case(draw: st.DrawFn) -> tuple[Skeleton, DFA]:
+    n_q = draw(st.integers(1, 4))
+    letters = "abc"[: draw(st.integers(1, 3))]
+    states = [f"q{i}" for i in range(n_q)]
+    nxt = {(q, a): states[draw(st.integers(0, n_q - 1))] for q in states for a in letters}
+    trajs = []
+    for ep in range(draw(st.integers(1, 4))):
+        word = draw(st.text(alphabet=letters, min_size=0, max_size=8))
+        path = ["q0"]
+        for a in word:
+            path.append(nxt[(path[-1], a)])
+        trajs.append(_traj(ep, word, path))
+    used = sorted({(tr.states[t], a, tr.states[t + 1]) for tr in trajs for t, a in enumerate(tr.symbols)})
+    if used:
+        sk = _skeleton(used, trajs, letters, states)
+    else:  # no steps at all: a skeleton without edges
+        alpha = Alphabet(list(letters), {a: [0.0, 0.0] for a in letters}, [], [], [0.0, 0.0], [1.0, 1.0])
+        sk = Skeleton(PMM(states, list(letters), "q0", []), alpha, trajs)
+    n_s = draw(st.integers(1, 3))
+    rows = tuple(tuple(draw(st.integers(0, n_s - 1)) for _ in letters) for _ in range(n_s))
+    acc = frozenset(draw(st.sets(st.integers(0, n_s - 1))))
+    return sk, DFA(tuple(letters), rows, acc)
+
+
+@settings(max_examples=60, deadline=None)
+@given(_random_case())
+def test_strict_replay_agrees_with_the_dfa_and_compositional_contains_it(case: tuple[Skeleton, DFA]) -> None:
+    sk, dfa = case
+    before = _dump(sk)
+    expected = [tr.episode for tr in sk.trajectories if dfa.accepts(tr.symbols)]
+    try:
+        strict = replay(sk, dfa)
+    except SteeringError:
+        assert expected == []
+        strict = None
+    else:
+        assert strict.accepted == expected
+        assert sorted(r.episode for r in strict.rejected) == sorted(
+            tr.episode for tr in sk.trajectories if tr.episode not in expected
+        )
+        strict.skeleton.validate()
+    try:
+        comp = replay(sk, dfa, mode="compositional")
+    except SteeringError:
+        assert strict is None
+    else:
+        comp.skeleton.validate()
+        if strict is not None:
+            assert _edge_keys(strict.skeleton.pmm) <= _edge_keys(comp.skeleton.pmm)
+        for word in _paths_to_acceptance(comp.skeleton.pmm, limit=6):
+            assert dfa.accepts(word)
+    assert _dump(sk) == before
