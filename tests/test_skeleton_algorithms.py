@@ -430,6 +430,17 @@ def test_refine_by_assignment_and_predicate() -> None:
     pred = refine_cluster(sk, "p", lambda row: sk.alphabet.features[row][1] == 1.0)
     assert pred.to_json()["trajectories"] == ref.to_json()["trajectories"]
     assert ref.label_table == {"p_1": {"blue": 0.5, "red": 0.5}, "p_2": {"blue": 0.5, "red": 0.5}}
+    # Without stored frames, trajectory steps go to the sub-cluster of the nearest stored feature.
+    anon = sk.copy()
+    anon.alphabet.feature_frames = None
+    anon.trajectories[0].features[1] = [0.1, 1.1]  # type: ignore[index]  # nearest: a frame-1 row
+    anon.trajectories[0].features[2] = [0.2, 1.9]  # type: ignore[index]  # nearest: a frame-2 row
+    nn = refine_cluster(anon, "p", by_frame)
+    assert nn.trajectories[0].symbols == ["r", "p_1", "p_2", "d"]
+    bare = anon.copy()
+    bare.trajectories[0].features = None
+    with pytest.raises(SkeletonError, match="no label, stored frame or feature"):
+        refine_cluster(bare, "p", by_frame)
 
 
 def test_refine_errors_are_clear() -> None:
