@@ -223,6 +223,15 @@ def test_strict_replay_prunes_untraversed_edges_and_unreachable_states() -> None
     assert all(k[1] != "0" or k[0] != "q1|s1" for k in _edge_keys(r.skeleton.pmm))
 
 
+def test_steering_a_steered_skeleton_keeps_both_preferences() -> None:
+    once = replay(_branching(), _never_c2()).skeleton
+    twice = replay(once, _eventually("1", "012"))
+    assert twice.accepted == [0, 2]
+    assert twice.skeleton.pmm.accepting == ["q1|s0|s1"]
+    assert split_product_state("q1|s0|s1") == ("q1|s0", 1)
+    assert [r["formula"] for r in twice.skeleton.meta["steering"]] == ["G !c2", "F 1"]
+
+
 def test_strict_probabilities_are_replay_counts() -> None:
     # From q0 on 0: one demo stays (q0), another moves to q1 on the same symbol.
     edges = [("q0", "0", "q0"), ("q0", "0", "q1"), ("q1", "1", "q1")]
