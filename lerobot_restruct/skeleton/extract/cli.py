@@ -1,0 +1,99 @@
+"""``lerobot-restruct extract``: extract a skeleton (PMM) from a LeRobotDataset and save it as JSON.
+
+    lerobot-restruct extract --dataset.root=DIR [--dataset.repo_id=ID] --output=skeleton.json
+        [--picture=skeleton.png] [--seed=0] [--episodes=0,1,2] [--extraction.<field>=VALUE ...]
+
+Every ``ExtractionConfig`` field can be set as ``--extraction.<field>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import fields
+from pathlib import Path
+
+from ..pmm import SkeletonError
+from .config import ExtractionConfig
+
+
+def _bool(text: str) -> bool:
+    low = text.lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser, with one ``--extraction.<field>`` option per config field."""
+    p = argparse.ArgumentParser(
+        prog="lerobot-restruct extract",
+        description="Extract an ENAP-style skeleton (PMM, alphabet, representative trajectories) from a dataset.",
+    )
+    p.add_argument("--dataset.root", dest="root", required=True, help="LeRobotDataset v3 folder")
+    p.add_argument("--dataset.repo_id", dest="repo_id", default=None, help="repo id recorded in the skeleton")
+    p.add_argument("--output", required=True, help="skeleton JSON file to write")
+    p.add_argument("--picture", default=None, help="also draw the PMM with its cluster table (.png/.svg/.pdf)")
+    p.add_argument("--seed", type=int, default=None, help="seed (same as --extraction.seed)")
+    p.add_argument("--episodes", default=None, help="comma-separated episode indices (default all)")
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    for f in fields(ExtractionConfig):
+        kind = {"bool": _bool, "int": int, "float": float, "str": str}[str(f.type)]
+        p.add_argument(f"--extraction.{f.name}", dest=f"x_{f.name}", type=kind, default=None, help=argparse.SUPPRESS)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    overrides = {k[2:]: v for k, v in vars(args).items() if k.startswith("x_") and v is not None}
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    try:
+        config = ExtractionConfig(**overrides).validate()
+        episodes = None
+        if args.episodes:
+            episodes = [int(x) for x in args.episodes.split(",") if x.strip()]
+    except ValueError as e:
+        print(f"lerobot-restruct extract: {e}", file=sys.stderr)
+        return 2
+    output = Path(args.output)
+    if not output.parent.exists():
+        print(f"lerobot-restruct extract: the folder of --output ({output.parent}) does not exist", file=sys.stderr)
+        return 2
+    from .dataset import extract_from_dataset
+
+    try:
+        skeleton = extract_from_dataset(args.root, args.repo_id, config, episodes, progress=not args.no_progress)
+    except SkeletonError as e:
+        print(f"lerobot-restruct extract: {e}", file=sys.stderr)
+        return 1
+    skeleton.save(output)
+    print(skeleton.pmm)
+    try:
+        from ..draw import cluster_table
+
+        print(cluster_table(skeleton))
+    except ImportError:  # the picture module is optional at this layer
+        pass
+    counts = skeleton.meta.get("counts", {})
+    print(
+        f"{counts.get('episodes')} episodes, {counts.get('frames')} frames -> {counts.get('clusters')} clusters, "
+        f"{len(skeleton.pmm.states)} states, {len(skeleton.pmm.edges)} edges; "
+        f"{len(skeleton.trajectories)} representative trajectories; wrote {output}"
+    )
+    if args.picture:
+        from ..draw import GraphvizError, skeleton_picture
+
+        try:
+            print(f"picture: {skeleton_picture(skeleton, args.picture)}")
+        except GraphvizError as e:
+            print(f"lerobot-restruct extract: could not draw the picture: {e}", file=sys.stderr)
+            return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
