@@ -140,6 +140,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if builtin30:
         med = builtin30[0]["median ms"]
         print(f"\nbuiltin median at 30 clusters: {med:.3f} ms -> target <= 2 ms {'met' if med <= 2 else 'NOT met'}")
+    # Table 2 lives in product_bench.py (its own script too); this directory is on sys.path when run as a script.
+    from product_bench import product_replay_table
+
+    print("\nProduct + replay (50 states, 30 symbols, 20 trajectories x 500 steps; target <= 50 ms)")
+    print(product_replay_table())
     return 0
 
 
