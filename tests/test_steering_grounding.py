@@ -18,13 +18,23 @@ def _frozen(sk) -> str:
 
 def test_majority_label_becomes_a_disjunction_without_refinement() -> None:
     sk = make_skeleton()
-    f, out, report = ground_labels("G(gripper_closed -> F blue_on_green)", sk)
+    f, out, report = ground_labels("G(gripper_closed -> F blue_on_green)", sk, max_refinements=0)
     assert out is sk and report.refined == []
     assert report.labels["gripper_closed"].clusters == ["c1", "c2"]
     assert report.labels["blue_on_green"].clusters == ["c3"]  # 60% of c3's frames: a majority
     assert report.labels["blue_on_green"].precision == pytest.approx(0.6)
     assert report.labels["blue_on_green"].recall == 1.0
     assert f == parse("G((c1 | c2) -> F c3)")
+    # That grounding accepts the red demos too (c3 holds on them): 2 of 5 verdicts are wrong.
+    assert report.checked == 5 and sorted(report.disagreeing) == list(RED)
+    assert any("differs from the label formula" in n for n in report.notes)
+
+
+def test_refinement_makes_the_grounding_faithful_on_the_demos() -> None:
+    f, out, report = ground_labels("G(gripper_closed -> F blue_on_green)", make_skeleton())
+    assert report.refined == ["c3"] and report.labels["blue_on_green"].clusters == ["c3_1"]
+    assert report.disagreeing == [] and f == parse("G((c1 | c2) -> F c3_1)")
+    assert "agrees with the label formula on 5/5" in "\n".join(report.lines())
 
 
 def test_label_on_no_majority_refines_the_cluster() -> None:
@@ -32,7 +42,7 @@ def test_label_on_no_majority_refines_the_cluster() -> None:
     before = _frozen(sk)
     f, out, report = ground_labels("F red_on_green", sk)
     assert _frozen(sk) == before  # the base skeleton is never mutated
-    assert report.refined == ["c3"] and report.labels["red_on_green"].refined == "c3"
+    assert report.refined == ["c3"] and report.labels["red_on_green"].refined == ["c3"]
     assert out.alphabet.symbols == ["c0", "c1", "c2", "c3_1", "c3_2"]
     assert f == Eventually(Atom("c3_1"))
     g = report.labels["red_on_green"]
@@ -92,17 +102,22 @@ def test_cooccurring_labels_grounded_apart_are_noted() -> None:
     i = next(i for i, ((ep, _), sym) in enumerate(zip(sk.alphabet.feature_frames, sk.alphabet.feature_symbols,
                                                        strict=True)) if ep == 0 and sym == "c3")
     sk.alphabet.feature_labels[i].append("gripper_closed")
-    _, _, report = ground_labels("F (gripper_closed & red_on_green)", sk)
+    _, _, report = ground_labels("F (gripper_closed & red_on_green)", sk, max_refinements=0)
     assert report.labels["gripper_closed"].clusters == ["c1", "c2"]
     assert report.labels["red_on_green"].clusters == ["c3_1"]
     assert any("can never hold" in n for n in report.notes)
+    # Faithfulness refinement splits the co-occurrence off: episode 0 satisfies the formula on its labels.
+    f, out, report = ground_labels("F (gripper_closed & red_on_green)", sk)
+    assert report.labels["gripper_closed"].clusters == ["c1", "c2", "c3_1_1"] and report.disagreeing == []
+    assert [tr.episode for tr in out.trajectories if "c3_1_1" in tr.symbols] == [0]
     # Where the co-occurrence is a majority of the sub-cluster, the label grounds there too: no note.
     sk = make_skeleton()
     for i, ((ep, _), sym) in enumerate(zip(sk.alphabet.feature_frames, sk.alphabet.feature_symbols, strict=True)):
         if ep == 0 and sym == "c3":
             sk.alphabet.feature_labels[i].append("gripper_closed")
-    _, _, report = ground_labels("F (gripper_closed & red_on_green)", sk)
-    assert report.labels["gripper_closed"].clusters == ["c1", "c2", "c3_1"] and report.notes == []
+    _, _, report = ground_labels("F (gripper_closed & red_on_green)", sk, max_refinements=0)
+    assert report.labels["gripper_closed"].clusters == ["c1", "c2", "c3_1"]
+    assert not any("can never hold" in n for n in report.notes)
 
 
 def test_exact_grounding_preserves_satisfaction_on_every_trajectory() -> None:

@@ -6,7 +6,12 @@ stored in the checkpoint, so no dataset is needed here): each label becomes the
 disjunction of the clusters on most of whose frames it holds. Where no cluster carries a
 label on a majority of its frames, the cluster holding most of the label's frames is
 split by the label (``refine_cluster(..., assignment=label)``, sub-cluster ``_1`` = its
-frames where the label holds) and the label grounds to that sub-cluster.
+frames where the label holds) and the label grounds to that sub-cluster. Then the grounded
+formula is checked against the label formula on the representative trajectories, whose
+ground-truth labels are stored: while some trajectory gets a different verdict, the
+(cluster, label) pair with the most disagreeing steps on those trajectories is split too
+(at most ``max_refinements`` times), so replay keeps exactly the demos that satisfy the
+preference on their labels wherever the stored labels allow it.
 
 Semantics (the approximation the paper makes, written out): on the task-label trace a
 label ``p`` holds at step ``t`` iff ``p`` is in the frame's label set, and several labels
@@ -26,11 +31,12 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from lerobot_restruct.logic import Atom, Formula, Or, atoms, parse
+from lerobot_restruct.logic import Atom, Formula, Or, atoms, evaluate, parse
 from lerobot_restruct.skeleton import Skeleton, SkeletonError, refine_cluster
 
 from .errors import GroundingError, SteeringError
@@ -44,7 +50,7 @@ class LabelGrounding:
         label: the task label.
         clusters: the clusters whose disjunction replaces the label.
         fractions: for each grounded cluster, the fraction of its frames on which the label holds.
-        refined: the cluster that was split by this label to ground it, or ``None``.
+        refined: the clusters that were split by this label to ground it.
         precision: of the stored frames in ``clusters``, the fraction carrying the label.
         recall: of the stored frames carrying the label, the fraction inside ``clusters``.
     """
@@ -52,19 +58,25 @@ class LabelGrounding:
     label: str
     clusters: list[str]
     fractions: dict[str, float]
-    refined: str | None = None
+    refined: list[str] = field(default_factory=list)
     precision: float | None = None
     recall: float | None = None
 
 
 @dataclass
 class GroundingReport:
-    """What ``ground_labels`` did: one ``LabelGrounding`` per label, the clusters split, caveats."""
+    """What ``ground_labels`` did: one ``LabelGrounding`` per label, the clusters split, caveats.
+
+    ``checked`` representative trajectories carry ground-truth labels; on those of
+    ``disagreeing`` (episodes) the grounded formula's verdict differs from the label formula's.
+    """
 
     threshold: float
     labels: dict[str, LabelGrounding] = field(default_factory=dict)
     refined: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    checked: int = 0
+    disagreeing: list[int] = field(default_factory=list)
 
     def lines(self) -> list[str]:
         """Human-readable summary, one line per label and note."""
@@ -72,8 +84,12 @@ class GroundingReport:
         for g in self.labels.values():
             fr = ", ".join(f"{c} {100 * g.fractions.get(c, 0.0):.0f}%" for c in g.clusters)
             pr = "" if g.precision is None else f"; precision {g.precision:.2f}, recall {g.recall:.2f}"
-            split = f" (split {g.refined} by the label)" if g.refined else ""
+            split = f" (split {', '.join(g.refined)} by the label)" if g.refined else ""
             out.append(f"{g.label} -> {' | '.join(g.clusters)}{split} [{fr}{pr}]")
+        if self.checked:
+            agree = self.checked - len(self.disagreeing)
+            out.append(f"grounded formula agrees with the label formula on {agree}/{self.checked} representative "
+                       "trajectories (ground-truth labels)")
         return out + [f"note: {n}" for n in self.notes]
 
     def to_json(self) -> dict[str, Any]:
@@ -82,6 +98,8 @@ class GroundingReport:
             "labels": {k: dataclasses.asdict(v) for k, v in self.labels.items()},
             "refined": list(self.refined),
             "notes": list(self.notes),
+            "checked": self.checked,
+            "disagreeing": list(self.disagreeing),
         }
 
 
@@ -108,22 +126,40 @@ def stored_label_counts(skeleton: Skeleton) -> tuple[dict[str, int], dict[str, d
     if alpha.feature_labels is None:
         return None
     size: dict[str, int] = {s: 0 for s in alpha.symbols}
+    size.update(Counter(alpha.feature_symbols))
+    pairs = Counter((sym, lab) for sym, labs in zip(alpha.feature_symbols, alpha.feature_labels, strict=True)
+                    for lab in set(labs))
     count: dict[str, dict[str, int]] = {s: {} for s in alpha.symbols}
-    for sym, labs in zip(alpha.feature_symbols, alpha.feature_labels, strict=True):
-        size[sym] += 1
-        for lab in set(labs):
-            count[sym][lab] = count[sym].get(lab, 0) + 1
+    for (sym, lab), n in pairs.items():
+        count[sym][lab] = n
     return size, count
 
 
-def label_fractions(skeleton: Skeleton) -> dict[str, dict[str, float]]:
+class _Counts:
+    """``stored_label_counts`` memoised per skeleton object for one grounding call (it refines step by step)."""
+
+    def __init__(self) -> None:
+        self._memo: dict[int, tuple[Skeleton, Any]] = {}
+
+    def __call__(self, sk: Skeleton) -> tuple[dict[str, int], dict[str, dict[str, int]]] | None:
+        hit = self._memo.get(id(sk))
+        if hit is None or hit[0] is not sk:
+            hit = (sk, stored_label_counts(sk))
+            self._memo[id(sk)] = hit
+        return hit[1]
+
+
+def label_fractions(
+    skeleton: Skeleton, counts: tuple[dict[str, int], dict[str, dict[str, int]]] | None = None
+) -> dict[str, dict[str, float]]:
     """``fraction[symbol][label]``: the skeleton's label table, completed from the stored features.
 
     The label table (all dataset frames) is preferred; symbols it lacks (e.g. sub-clusters
     made after extraction) get the fractions measured on their stored features.
     """
     table = {s: dict(row) for s, row in skeleton.label_table.items() if s in skeleton.alphabet.symbols}
-    counts = stored_label_counts(skeleton)
+    if counts is None:
+        counts = stored_label_counts(skeleton)
     if counts is not None:
         size, count = counts
         for sym in skeleton.alphabet.symbols:
@@ -171,7 +207,7 @@ def disjunction(symbols: Iterable[str]) -> Formula:
 # Grounding
 # ---------------------------------------------------------------------------------------
 def ground_labels(
-    formula: Any, skeleton: Skeleton, threshold: float = 0.5
+    formula: Any, skeleton: Skeleton, threshold: float = 0.5, max_refinements: int = 8
 ) -> tuple[Any, Skeleton, GroundingReport]:
     """Ground a formula over task labels to one over clusters (see the module docstring).
 
@@ -180,6 +216,8 @@ def ground_labels(
         skeleton: the base skeleton; it is not modified.
         threshold: a label grounds to the clusters on at least this fraction of whose frames
             it holds, in (0, 1]; 0.5 is "most of its frames".
+        max_refinements: at most this many extra splits to make the grounded formula agree
+            with the label formula on the representative trajectories (0: none).
 
     Returns:
         ``(formula over clusters, skeleton, report)``; the skeleton is a refined copy when a
@@ -193,16 +231,30 @@ def ground_labels(
     if not 0.0 < threshold <= 1.0:
         raise ValueError(f"threshold must be in (0, 1], got {threshold}")
     labels_known = known_labels(skeleton)
+    cnt = _Counts()
     if isinstance(formula, str):
         formula = parse(formula, syntax="auto", alphabet=labels_known)
     wanted = sorted(set(atoms(formula)))
-    groundable = [lab for lab in labels_known if any(r.get(lab, 0.0) > 0 for r in label_fractions(skeleton).values())]
+    base_fractions = label_fractions(skeleton, cnt(skeleton))
+    groundable = [lab for lab in labels_known if any(r.get(lab, 0.0) > 0 for r in base_fractions.values())]
     report = GroundingReport(threshold=threshold)
     refined_sk = skeleton
+
+    def split(sk: Skeleton, target: str, label: str) -> Skeleton:
+        try:
+            out = refine_cluster(sk, target, label)
+        except SkeletonError as e:
+            raise GroundingError(f"splitting cluster {target!r} by task label {label!r} failed: {e}",
+                                 label=label, groundable=groundable) from e
+        report.refined.append(target)
+        report.labels.setdefault(label, LabelGrounding(label, [], {})).refined.append(target)
+        return out
+
+    # 1. Labels that no cluster carries on a majority: split the cluster holding most of them.
     # Split first, ground after: a later split may cut a cluster that an earlier label grounds
     # to, and then that label must ground to all of its parts.
     for label in wanted:
-        fractions = label_fractions(refined_sk)
+        fractions = label_fractions(refined_sk, cnt(refined_sk))
         if any(row.get(label, 0.0) >= threshold for row in fractions.values()):
             continue
         carriers = {s: row[label] for s, row in fractions.items() if row.get(label, 0.0) > 0}
@@ -213,7 +265,7 @@ def ground_labels(
                 label=label,
                 groundable=groundable,
             )
-        counts = stored_label_counts(refined_sk)
+        counts = cnt(refined_sk)
         if counts is None:
             raise GroundingError(
                 f"task label {label!r} holds on at most {100 * max(carriers.values()):.0f}% of any cluster's "
@@ -223,9 +275,9 @@ def ground_labels(
                 groundable=groundable,
             )
         size, count = counts
-        # Split the cluster holding the most of the label's (stored) frames: the one the
-        # preference is most about, as the paper's refinement query picks one cluster.
-        candidates = [s for s in carriers if count[s].get(label, 0) > 0 and count[s].get(label, 0) < size[s]]
+        # The cluster holding the most of the label's (stored) frames: the one the preference
+        # is most about, as the paper's refinement query picks one cluster.
+        candidates = [s for s in carriers if 0 < count[s].get(label, 0) < size[s]]
         if not candidates:
             raise GroundingError(
                 f"task label {label!r} holds on some frames of {sorted(carriers)}, but on none of their stored "
@@ -234,22 +286,41 @@ def ground_labels(
                 groundable=groundable,
             )
         target = max(candidates, key=lambda s: (count[s][label], carriers[s], s))
-        try:
-            refined_sk = refine_cluster(refined_sk, target, label)
-        except SkeletonError as e:
-            raise GroundingError(f"splitting cluster {target!r} by task label {label!r} failed: {e}",
-                                 label=label, groundable=groundable) from e
-        report.refined.append(target)
-        report.labels[label] = LabelGrounding(label, [], {}, refined=target)
+        refined_sk = split(refined_sk, target, label)
 
-    fractions = label_fractions(refined_sk)
-    counts = stored_label_counts(refined_sk)
-    mapping = {}
-    for label in wanted:
-        clusters = [s for s in refined_sk.alphabet.symbols if fractions.get(s, {}).get(label, 0.0) >= threshold]
-        if not clusters:  # cannot happen after the split above; kept as a guard with a clear message
-            raise GroundingError(f"task label {label!r} could not be grounded", label=label, groundable=groundable)
-        g = report.labels.get(label) or LabelGrounding(label, [], {})
+    # 2. Faithfulness on the representative trajectories (their ground-truth labels): while the
+    # grounded formula's verdict differs from the label formula's on some trajectory, split the
+    # cluster whose steps disagree most with a label (misses and false positives alike).
+    tried: set[tuple[str, str]] = set()
+    while True:
+        groundings = _groundings(refined_sk, wanted, threshold, groundable, cnt)
+        grounded = substitute_atoms(formula, {lab: disjunction(cl) for lab, cl in groundings.items()})
+        bad, mismatch = _disagreements(formula, grounded, refined_sk, groundings)
+        counts = cnt(refined_sk)
+        if not bad or counts is None or len(tried) >= max_refinements:
+            break
+        size, count = counts
+        options = [(n, c, lab) for (c, lab), n in mismatch.items()
+                   if (c, lab) not in tried and 0 < count.get(c, {}).get(lab, 0) < size.get(c, 0)]
+        if not options:
+            break
+        _, target, label = max(options)
+        tried.add((target, label))
+        refined_sk = split(refined_sk, target, label)
+
+    with_labels = [tr for tr in refined_sk.trajectories if tr.labels is not None]
+    report.checked = len(with_labels)
+    report.disagreeing = bad
+    if bad:
+        report.notes.append(
+            f"on {len(bad)} of {len(with_labels)} representative trajectories (episodes {bad}) the grounded formula's "
+            "verdict differs from the label formula's on their ground-truth labels, so replay may keep or drop "
+            "them wrongly; a finer alphabet (more clusters) or a VLM refinement would separate them"
+        )
+    counts = cnt(refined_sk)
+    fractions = label_fractions(refined_sk, cnt(refined_sk))
+    for label, clusters in groundings.items():
+        g = report.labels.setdefault(label, LabelGrounding(label, [], {}))
         g.clusters = clusters
         g.fractions = {s: fractions[s][label] for s in clusters}
         if counts is not None:
@@ -259,10 +330,44 @@ def ground_labels(
             members = sum(size[s] for s in clusters)
             g.precision = inside / members if members else 0.0
             g.recall = inside / total if total else 0.0
-        report.labels[label] = g
-        mapping[label] = disjunction(clusters)
+    report.labels = {lab: report.labels[lab] for lab in wanted}
     report.notes.extend(_cooccurrence_notes(refined_sk, report))
-    return substitute_atoms(formula, mapping), refined_sk, report
+    return grounded, refined_sk, report
+
+
+def _groundings(
+    sk: Skeleton, wanted: list[str], threshold: float, groundable: list[str], cnt: _Counts
+) -> dict[str, list[str]]:
+    """Each label's clusters: those on at least ``threshold`` of whose frames it holds."""
+    fractions = label_fractions(sk, cnt(sk))
+    out = {}
+    for label in wanted:
+        clusters = [s for s in sk.alphabet.symbols if fractions.get(s, {}).get(label, 0.0) >= threshold]
+        if not clusters:  # cannot happen after the splits; kept as a guard with a clear message
+            raise GroundingError(f"task label {label!r} could not be grounded", label=label, groundable=groundable)
+        out[label] = clusters
+    return out
+
+
+def _disagreements(
+    label_formula: Any, cluster_formula: Any, sk: Skeleton, groundings: dict[str, list[str]]
+) -> tuple[list[int], dict[tuple[str, str], int]]:
+    """Episodes whose verdicts differ, and per (cluster, label) the number of their steps that disagree."""
+    bad: list[int] = []
+    mismatch: dict[tuple[str, str], int] = {}
+    sets = {lab: set(cl) for lab, cl in groundings.items()}
+    for tr in sk.trajectories:
+        if tr.labels is None:
+            continue
+        label_trace = [set(x) for x in tr.labels]
+        if evaluate(label_formula, label_trace) == evaluate(cluster_formula, [{s} for s in tr.symbols]):
+            continue
+        bad.append(tr.episode)
+        for sym, labs in zip(tr.symbols, label_trace, strict=True):
+            for lab, clusters in sets.items():
+                if (lab in labs) != (sym in clusters):
+                    mismatch[(sym, lab)] = mismatch.get((sym, lab), 0) + 1
+    return bad, mismatch
 
 
 def _cooccurrence_notes(skeleton: Skeleton, report: GroundingReport) -> list[str]:
