@@ -346,6 +346,7 @@ def test_compositional_stitches_an_order_no_single_demo_performs() -> None:
         for t, sym in enumerate(seg.symbols):
             assert (seg.states[t], sym, seg.states[t + 1]) in _edge_keys(pmm)
     assert steered.meta["steering"][-1]["trajectories"] == "segments"
+    assert r.summary().startswith(f"compositional replay: {r.segments} segments from 2 trajectories")
     # The action lists and counts are exactly what fill_action_lists makes of the segments.
     refilled = fill_action_lists(pmm.copy(), steered.trajectories)
     for e, f in zip(pmm.edges, refilled.edges, strict=True):

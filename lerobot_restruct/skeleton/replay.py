@@ -138,9 +138,18 @@ class ReplayResult:
     def summary(self) -> str:
         """One line for logs and CLIs."""
         pmm = self.skeleton.pmm
+        if self.mode == "compositional":
+            head = (
+                f"compositional replay: {self.segments} segments from {len(self.accepted)} trajectories "
+                f"({len(self.rejected)} rejected as whole trajectories)"
+            )
+        elif self.mode == "without_replay":
+            n = len(self.accepted) + len(self.rejected)
+            head = f"product without replay (base action lists): {len(self.accepted)} of {n} trajectories accepted"
+        else:
+            head = f"strict replay: {len(self.accepted)} accepted, {len(self.rejected)} rejected"
         return (
-            f"{self.mode} replay: {len(self.accepted)} accepted, {len(self.rejected)} rejected; "
-            f"product {self.product_states} states / {self.product_edges} edges -> "
+            f"{head}; product {self.product_states} states / {self.product_edges} edges -> "
             f"{len(pmm.states)} states / {len(pmm.edges)} edges ({len(self.pruned_edges)} edges pruned); "
             f"DFA {self.dfa_states} states"
         )
