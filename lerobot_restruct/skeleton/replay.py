@@ -36,6 +36,12 @@ demonstrated *segments* across product states:
   They rebuild the action lists (each kept edge gets every demonstrated action of its
   PMM edge) and the traversal counts. Segments need not start at the initial state,
   which ``meta["steering"][-1]["trajectories"] == "segments"`` records.
+* Limits: segments are stitched only at shared PMM states, so a preference that needs a
+  jump between two different states (say extraction kept separate "holding red" and
+  "holding blue" states and the preference wants the red can carried along the blue
+  can's path) still raises ``SteeringError``. Every surviving product copy of an edge
+  carries the full demonstrated action list, so the steered skeleton grows with the
+  number of live DFA states (the segments too).
 
 ``product_without_replay`` is the paper's "w/o Replay" ablation: the product alone,
 keeping the base action lists (including the actions of preference-violating demos).
@@ -330,7 +336,8 @@ def _no_success_message(dfa: DFA, rejected: list[Rejection], n: int, mode: str) 
     hint = (
         "try mode='compositional' (reuses demonstrated segments), a weaker preference, or refining the alphabet"
         if mode == "strict"
-        else "the demonstrations never perform the steps the preference needs; weaken it or refine the alphabet"
+        else "the demonstrations never perform the steps the preference needs (segments are stitched only at "
+        "shared skeleton states); weaken the preference or refine the alphabet"
     )
     if n == 0:
         return f"the skeleton has no representative trajectory to replay, so no preference can be grounded; {hint}"
