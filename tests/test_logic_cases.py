@@ -10,6 +10,7 @@ from lerobot_restruct.logic import (
     Always,
     And,
     Atom,
+    DFATooLargeError,
     Eventually,
     Iff,
     Implies,
@@ -290,6 +291,15 @@ def test_unknown_proposition_lists_the_valid_ones() -> None:
             compile_dfa("F_c9", ["c0", "c1"], backend=backend)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_state_limit(backend: str) -> None:
+    alphabet = [f"c{k}" for k in range(10)]
+    every = " & ".join(f"F c{k}" for k in range(10))  # 2^10 states: which clusters were seen
+    with pytest.raises(DFATooLargeError, match="more than 100 states"):
+        compile_dfa(every, alphabet, backend=backend, max_states=100)
+    assert compile_dfa("F c0 & F c1 & F c2", alphabet, backend=backend, max_states=100).num_states == 8
+
+
 def test_bad_arguments() -> None:
     with pytest.raises(ValueError, match="empty"):
         compile_dfa("true", [])
@@ -297,6 +307,8 @@ def test_bad_arguments() -> None:
         compile_dfa("c0", ["c0", "c0"])
     with pytest.raises(TypeError, match="sequence"):
         compile_dfa("c0", "c0")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="max_states"):
+        compile_dfa("c0", ["c0"], max_states=0)
     with pytest.raises(ValueError, match="backend"):
         compile_dfa("c0", ["c0"], backend="mona")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="syntax"):

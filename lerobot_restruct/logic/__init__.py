@@ -26,7 +26,7 @@ from .ast import (
     size,
     to_string,
 )
-from .compile import compile_dfa, spot_available, to_spot_syntax
+from .compile import DFATooLargeError, compile_dfa, spot_available, to_spot_syntax
 from .dfa import DFA, DFAError
 from .errors import LTLfParseError, UnknownPropositionError
 from .parser import looks_like_vlm, parse
@@ -35,6 +35,7 @@ from .semantics import empty_trace_value, evaluate
 __all__ = [
     "DFA",
     "DFAError",
+    "DFATooLargeError",
     "FALSE",
     "TRUE",
     "Always",

@@ -57,6 +57,17 @@ from .semantics import empty_trace_value
 Backend = Literal["auto", "spot", "builtin"]
 
 
+class DFATooLargeError(ValueError):
+    """The formula's DFA has more states than the caller allowed (``max_states``)."""
+
+    def __init__(self, formula: Formula, max_states: int) -> None:
+        self.max_states = max_states
+        super().__init__(
+            f"the DFA of {_display(formula)} has more than {max_states} states; simplify the preference "
+            "(fewer independent F/U obligations or nested X), or raise max_states"
+        )
+
+
 def _check_alphabet(alphabet: Sequence[str]) -> tuple[str, ...]:
     if isinstance(alphabet, str) or not isinstance(alphabet, Sequence):
         raise TypeError(
@@ -315,7 +326,7 @@ class _Progression:
         return r
 
 
-def _compile_builtin(f: Formula, letters: tuple[str, ...], used: list[str]) -> DFA:
+def _compile_builtin(f: Formula, letters: tuple[str, ...], used: list[str], max_states: int) -> DFA:
     nnf = _NNF({a: i for i, a in enumerate(used)})
     root = nnf.build(f, False)
     n_classes = _class_count(letters, used)
@@ -344,6 +355,8 @@ def _compile_builtin(f: Formula, letters: tuple[str, ...], used: list[str]) -> D
         i = ids.get(dnf)
         if i is None:
             i = ids[dnf] = len(states)
+            if i >= max_states:
+                raise DFATooLargeError(f, max_states)
             states.append(dnf)
             if any(all(not o & 1 for o in c) for c in dnf):  # the trace may end here
                 accepting.add(i)
@@ -404,7 +417,7 @@ def to_spot_syntax(f: Formula, names: dict[str, str] | None = None) -> str:
     return s(f)
 
 
-def _compile_spot(f: Formula, letters: tuple[str, ...], used: list[str]) -> DFA:
+def _compile_spot(f: Formula, letters: tuple[str, ...], used: list[str], max_states: int) -> DFA:
     import spot
     from spot import buddy
 
@@ -444,6 +457,8 @@ def _compile_spot(f: Formula, letters: tuple[str, ...], used: list[str]) -> DFA:
         i = ids.get(subset)
         if i is None:
             i = ids[subset] = len(subsets)
+            if i >= max_states:
+                raise DFATooLargeError(f, max_states)
             subsets.append(subset)
             if subset & end_accepting:
                 accepting.add(i)
@@ -506,7 +521,9 @@ def _spot_end_accepting(aut: object, edges: list[list[tuple[int, object]]], dead
     return good
 
 
-def compile_dfa(formula: Formula | str, alphabet: Sequence[str], backend: Backend = "auto") -> DFA:
+def compile_dfa(
+    formula: Formula | str, alphabet: Sequence[str], backend: Backend = "auto", max_states: int = 100_000
+) -> DFA:
     """The complete minimal DFA of ``formula`` over the one-hot ``alphabet``.
 
     Each letter is exactly one element of ``alphabet``: letter ``c`` makes the
@@ -519,14 +536,19 @@ def compile_dfa(formula: Formula | str, alphabet: Sequence[str], backend: Backen
         alphabet: the letters (clusters), in the order of the DFA's columns.
         backend: ``"builtin"`` (progression), ``"spot"``, or ``"auto"``: Spot when it
             can be imported, else builtin.
+        max_states: give up (``DFATooLargeError``) once the construction reaches this many
+            states, rather than run for hours: e.g. ``F c0 & ... & F c19`` needs 2^20 states.
 
     Raises:
         UnknownPropositionError: the formula names a proposition not in ``alphabet``.
         LTLfParseError: ``formula`` is text that does not parse.
         ImportError: ``backend="spot"`` and Spot is not installed.
+        DFATooLargeError: the DFA would exceed ``max_states`` states.
     """
     if backend not in ("auto", "spot", "builtin"):
         raise ValueError(f"backend must be 'auto', 'spot' or 'builtin', got {backend!r}")
+    if not isinstance(max_states, int) or max_states < 1:
+        raise ValueError(f"max_states must be a positive int, got {max_states!r}")
     f, letters, used = _prepare(formula, alphabet)
     if backend == "auto":
         backend = "spot" if spot_available() else "builtin"
@@ -535,5 +557,5 @@ def compile_dfa(formula: Formula | str, alphabet: Sequence[str], backend: Backen
             raise ImportError(
                 "backend='spot' needs Spot: pip install spottl (Linux x86_64), or use backend='builtin'"
             )
-        return _compile_spot(f, letters, used)
-    return _compile_builtin(f, letters, used)
+        return _compile_spot(f, letters, used, max_states)
+    return _compile_builtin(f, letters, used, max_states)

@@ -27,6 +27,7 @@ import subprocess
 import tempfile
 import threading
 from collections.abc import Sequence
+from typing import Any
 
 from .ast import (
     Always,
@@ -96,7 +97,7 @@ def to_ltlf2dfa_syntax(f: Formula, names: dict[str, str]) -> str:
 
 
 @functools.cache
-def _ltlf2dfa_parser():  # noqa: ANN202 -- ltlf2dfa's parser type; building its Lark grammar takes ~20 ms
+def _ltlf2dfa_parser() -> Any:  # ltlf2dfa's LTLfParser; cached because building its Lark grammar takes ~20 ms
     from ltlf2dfa.parser.ltlf import LTLfParser
 
     return LTLfParser()
