@@ -1,0 +1,1469 @@
+"""``lerobot-restruct benchmark``: ReStruct next to what a LeRobot user would pick instead, on the same data.
+
+One command reproduces the paper's tables on our task suite and regenerates ``BENCHMARKS.md``:
+
+1. **data**: scripted demonstrations of every task (``lerobot_restruct.envs.generate.generate_dataset``);
+2. **train** with the real ``lerobot-train`` CLI, on the same datasets and the same step budgets:
+   ``restruct``, LeRobot's ``act`` and ``diffusion``; the ablations ``restruct`` w/o attention+clamp
+   (``--policy.use_attention_clamp=false``), the PMM-data ablation (10/30/50 representative
+   trajectories, ``--policy.extraction.representative_min``) and the base-data ablation (50/75/100 %
+   of the demonstrations, ``--dataset.episodes``, skeleton shared through ``--policy.skeleton_path``);
+   and, for the steering-time comparison, ``act`` retrained on the demonstrations that satisfy a
+   preference (the LeRobot user's alternative to steering);
+3. **steer** every restruct policy with every preference, through the real ``lerobot-restruct steer``
+   entry point, with replay (strict) and without (the "w/o Replay" ablation);
+4. **eval** Base SR and, per preference, SR/SRP (``lerobot_restruct.evaluate``): the baselines by
+   reject filtering as in the paper (the policy runs unsteered and a rollout counts only if it
+   satisfies the preference, so their preference SR equals their SRP), restruct steered;
+   ``skill_chain`` also gets the paper's k/5 metric;
+5. **timings**: ``select_action`` latency at batch 1 and 32 for the three policies, steering time
+   against the time to retrain ACT on the preference-filtered demonstrations, DFA compile time
+   (builtin, Spot, MONA);
+6. **pictures**: skeleton of each task before/after steering, episode-length distributions of
+   successful phi1 rollouts (the paper's "stateful" figure), and deviation tubes of noise-perturbed
+   rollouts from one start (the paper's "error" figure);
+7. **report**: ``results.json``, ``BENCHMARKS_<suite>.md`` with the paper-style tables, each with
+   the command, seeds, episodes and machine, and the suite's section of the project's ``BENCHMARKS.md``.
+
+Every stage writes its outputs under ``--output_dir`` and is skipped when a previous run already
+produced them (unless ``--fresh``), so an interrupted run resumes where it stopped. A failed training
+or evaluation is reported, its cells show "fail", and the other stages go on (exit status 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import datetime as _dt
+import json
+import multiprocessing as mp
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+EPILOG = """examples:
+  lerobot-restruct benchmark --suite small --output_dir=outputs/benchmark/small      # 2 CPU cores, <= 60 min
+  lerobot-restruct benchmark --suite small --tasks=stack_cube,peg_insert --output_dir=outputs/bench
+  lerobot-restruct benchmark --suite full --device=cuda --jobs=4 --output_dir=outputs/benchmark/full
+  lerobot-restruct benchmark --suite micro --output_dir=/tmp/bench --benchmarks_md=none   # smoke test (CI)
+  lerobot-restruct benchmark --suite small --output_dir=outputs/benchmark/small --fresh   # start over
+
+Outputs: OUTPUT_DIR/results.json, OUTPUT_DIR/BENCHMARKS_<suite>.md, OUTPUT_DIR/pictures/*.png; for the
+small and full suites also the section "## Suite benchmark (lerobot-restruct benchmark --suite <suite>)"
+of the project's BENCHMARKS.md and the pictures under docs/images/benchmark/.
+"""
+
+# ACT and Diffusion at LeRobot's default sizes do not train in a CPU budget (ACT: 52M parameters and
+# 100-step chunks; Diffusion: a 260M-parameter U-Net over 64-step horizons). The small suite shrinks
+# them as stated here (and in the report); every other setting is LeRobot's default.
+ACT_SMALL = (
+    "--policy.dim_model=128", "--policy.n_heads=4", "--policy.dim_feedforward=512",
+    "--policy.n_encoder_layers=2", "--policy.n_vae_encoder_layers=2",
+    "--policy.chunk_size=20", "--policy.n_action_steps=10",
+    # LeRobot's ACT default lr (1e-5) is tuned for 100k steps; a short budget needs a larger one.
+    "--policy.optimizer_lr=1e-4",
+)
+DIFFUSION_SMALL = (
+    "--policy.down_dims=[64,128,256]", "--policy.horizon=16", "--policy.n_action_steps=8",
+    "--policy.n_obs_steps=2", "--policy.drop_n_last_frames=7",
+    # DDIM with 10 denoising steps at inference instead of DDPM's 100 (training is unchanged).
+    "--policy.noise_scheduler_type=DDIM", "--policy.num_inference_steps=10",
+)
+# Image observations (full suite): no ImageNet download at run time (offline machines).
+NO_PRETRAINED_BACKBONE = ("--policy.pretrained_backbone_weights=null",)
+
+
+@dataclass(frozen=True)
+class Suite:
+    """Sizes of one benchmark suite.
+
+    Attributes:
+        name: ``micro`` (CI smoke test), ``small`` (2 CPU cores, <= 60 min) or ``full`` (GPU, images).
+        tasks: the tasks; ``skill_chain`` goes to the k/5 table (paper Table 3), the others to Table 1.
+        preferences: the preference names evaluated per task (those the task defines).
+        episodes: demonstrations per task.
+        steps, batch_size: the training budget, the same for every policy.
+        eval_episodes, eval_seeds: rollouts per seed and the evaluation seeds.
+        ablation_tasks: tasks that get the trained ablations (w/o attention+clamp, PMM data, base data).
+        pmm_trajs: representative-trajectory counts of the PMM-data ablation; the largest is the main
+            restruct model's.
+        data_fractions: fractions of the demonstrations of the base-data ablation (1.0 is the main model).
+        filtered_preferences: preferences whose filtered demos get an ACT retrain (steering-time table).
+        tube_task, tube_rollouts, tube_noise: the deviation-tube figure (task, rollouts, action noise std).
+        latency_calls: timed ``select_action`` calls per policy and batch size.
+        pixels: add camera images to the datasets (the policies then see them).
+        act_args, diffusion_args, restruct_args: extra ``lerobot-train`` flags per policy type.
+        eval_batch: environments stepped side by side in evaluation.
+    """
+
+    name: str
+    tasks: tuple[str, ...]
+    preferences: tuple[str, ...]
+    episodes: int
+    steps: int
+    batch_size: int
+    eval_episodes: int
+    eval_seeds: tuple[int, ...]
+    ablation_tasks: tuple[str, ...]
+    pmm_trajs: tuple[int, ...]
+    data_fractions: tuple[float, ...]
+    filtered_preferences: tuple[str, ...]
+    tube_task: str
+    tube_rollouts: int
+    tube_noise: float
+    latency_calls: int
+    pixels: bool = False
+    act_args: tuple[str, ...] = ACT_SMALL
+    diffusion_args: tuple[str, ...] = DIFFUSION_SMALL
+    restruct_args: tuple[str, ...] = ()
+    eval_batch: int = 8
+
+
+# The micro suite only proves that every stage runs and every table is filled (CI, < 90 s); its
+# numbers mean nothing. Extraction is shrunk so that it takes a second.
+MICRO_EXTRACTION = (
+    "--policy.extraction.rnn_epochs=1", "--policy.extraction.rnn_steps_per_epoch=2",
+    "--policy.extraction.rnn_batch_size=64", "--policy.extraction.max_rounds=3",
+    "--policy.encoder_hidden_dims=[32]", "--policy.residual_hidden_dims=[32]", "--policy.embed_dim=16",
+    "--policy.attention_dim=16",
+)
+SUITES: dict[str, Suite] = {
+    "micro": Suite(
+        name="micro", tasks=("stack_cube",), preferences=("phi1", "phi2"), episodes=8, steps=3, batch_size=8,
+        eval_episodes=2, eval_seeds=(0,), ablation_tasks=("stack_cube",), pmm_trajs=(2, 4, 6),
+        data_fractions=(0.5, 0.75, 1.0), filtered_preferences=("phi1",), tube_task="stack_cube",
+        tube_rollouts=4, tube_noise=0.1, latency_calls=6, restruct_args=MICRO_EXTRACTION,
+        act_args=ACT_SMALL + ("--policy.dim_model=32", "--policy.dim_feedforward=64", "--policy.n_heads=2"),
+        diffusion_args=DIFFUSION_SMALL + ("--policy.down_dims=[16,32]", "--policy.horizon=8",
+                                          "--policy.n_action_steps=4", "--policy.drop_n_last_frames=3"),
+        eval_batch=2,
+    ),
+    "small": Suite(
+        name="small", tasks=("stack_cube", "peg_insert", "seq_push", "skill_chain"), preferences=("phi1", "phi2"),
+        episodes=60, steps=600, batch_size=32, eval_episodes=10, eval_seeds=(0, 1),
+        ablation_tasks=("stack_cube",), pmm_trajs=(10, 30, 50), data_fractions=(0.5, 0.75, 1.0),
+        filtered_preferences=("phi1",), tube_task="skill_chain", tube_rollouts=64, tube_noise=0.1,
+        latency_calls=200, eval_batch=10,
+    ),
+    "full": Suite(
+        name="full",
+        tasks=("stack_cube", "peg_insert", "seq_push", "skill_chain", "avoid_strip", "can_sorting", "cone_cover"),
+        preferences=("phi1", "phi2", "phi3"), episodes=200, steps=20000, batch_size=64, eval_episodes=64,
+        eval_seeds=(0, 1, 2, 3, 4, 5, 6, 7), ablation_tasks=("stack_cube", "peg_insert", "seq_push"),
+        pmm_trajs=(10, 30, 50), data_fractions=(0.5, 0.75, 1.0), filtered_preferences=("phi1", "phi2", "phi3"),
+        tube_task="skill_chain", tube_rollouts=64, tube_noise=0.1, latency_calls=1000, pixels=True,
+        act_args=NO_PRETRAINED_BACKBONE + ("--policy.optimizer_lr=1e-4",),
+        diffusion_args=NO_PRETRAINED_BACKBONE + ("--policy.crop_shape=[84,84]",),
+        eval_batch=16,
+    ),
+}
+
+METHOD_NAMES = {
+    "act": "ACT",
+    "diffusion": "Diffusion Policy",
+    "restruct": "ReStruct",
+}
+
+
+# ------------------------------------------------------------------------------------------------
+# Small helpers
+# ------------------------------------------------------------------------------------------------
+def _log(msg: str) -> None:
+    print(msg, flush=True)
+
+
+def _write_json(path: Path, data: Any) -> None:
+    """Write JSON atomically (a temp file renamed into place), so a killed run never leaves half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(data, indent=2, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
+
+
+def _read_json(path: Path) -> Any:
+    return json.loads(path.read_text())
+
+
+def _tool(name: str) -> str:
+    exe = Path(sys.executable).with_name(name)
+    return str(exe) if exe.exists() else name
+
+
+def _pct(x: float | None) -> str:
+    return "fail" if x is None else f"{100 * x:.1f}"
+
+
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
+            cwd=Path(__file__).resolve().parent,
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def default_machine(device: str) -> str:
+    """A short description of the machine: ``"2-core CPU dev box"``, plus the GPU name on CUDA."""
+    desc = f"{os.cpu_count()}-core CPU dev box"
+    if device.startswith("cuda"):
+        with contextlib.suppress(Exception):
+            import torch
+
+            desc += f", {torch.cuda.get_device_name(0)}"
+    return desc
+
+
+def project_root() -> Path | None:
+    """The checkout this module lives in (editable install), else ``None``."""
+    root = Path(__file__).resolve().parents[1]
+    return root if (root / "pyproject.toml").is_file() else None
+
+
+# ------------------------------------------------------------------------------------------------
+# Training jobs through the real lerobot-train entry point
+# ------------------------------------------------------------------------------------------------
+@dataclass
+class TrainJob:
+    """One ``lerobot-train`` run of the benchmark.
+
+    Attributes:
+        task: the task (and dataset) name.
+        method: key of the run, e.g. ``restruct``, ``restruct_no_ac``, ``restruct_pmm10``,
+            ``restruct_data50``, ``act``, ``diffusion``, ``act_filtered_phi1``.
+        policy_type: ``restruct``, ``act`` or ``diffusion``.
+        args: extra ``lerobot-train`` flags.
+        episodes: train on these episodes only (``--dataset.episodes``), or all.
+        needs: a method of the same task whose checkpoint must exist first (its skeleton is reused).
+    """
+
+    task: str
+    method: str
+    policy_type: str
+    args: list[str] = field(default_factory=list)
+    episodes: list[int] | None = None
+    needs: str | None = None
+
+
+def _train_child(argv: list[str], log_path: str, threads: int) -> None:
+    """Body of a training process: LeRobot's own ``lerobot-train`` entry point with ``argv``."""
+    fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    sys.stdout = os.fdopen(1, "w", buffering=1, closefd=False)
+    sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
+    os.environ["HF_HUB_OFFLINE"] = "1"
+    code = 0
+    try:
+        import torch
+
+        torch.set_num_threads(threads)
+        from lerobot.scripts import lerobot_train
+
+        sys.argv = ["lerobot-train", *argv]
+        lerobot_train.main()
+    except SystemExit as e:  # draccus exits on a bad flag
+        code = int(e.code or 0) if not isinstance(e.code, str) else 2
+    except BaseException:
+        traceback.print_exc()
+        code = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+class Trainer:
+    """Runs ``lerobot-train`` jobs, ``jobs`` at a time.
+
+    ``launcher="fork"`` (default) starts each run as a child of a fork server that has imported
+    ``lerobot.scripts.lerobot_train`` once, and calls its ``main()`` with the run's argv: the same
+    code path as the ``lerobot-train`` console script, without paying its ~10 s of imports per run
+    (the benchmark has dozens of runs). ``launcher="exec"`` runs the ``lerobot-train`` executable.
+    The wall time of a run is measured around the child process in both cases.
+    """
+
+    def __init__(self, launcher: str, jobs: int, threads: int) -> None:
+        if launcher not in ("fork", "exec"):
+            raise ValueError(f"launcher must be 'fork' or 'exec', got {launcher!r}")
+        self.launcher, self.jobs, self.threads = launcher, max(1, jobs), threads
+        self._ctx: Any = None
+
+    def _context(self) -> Any:
+        if self._ctx is None:
+            ctx = mp.get_context("forkserver")
+            # The server imports LeRobot's training script once; every run forks from it. It never runs
+            # torch code itself, so its children start clean (no inherited thread pools).
+            ctx.set_forkserver_preload(["lerobot.scripts.lerobot_train", "lerobot_restruct.modeling_restruct"])
+            self._ctx = ctx
+        return self._ctx
+
+    def run_one(self, argv: list[str], log_path: Path) -> tuple[int, float]:
+        """Run one training; returns ``(exit status, wall seconds)``."""
+        env = dict(os.environ, HF_HUB_OFFLINE="1", OMP_NUM_THREADS=str(self.threads))
+        t0 = time.perf_counter()
+        if self.launcher == "exec":
+            with open(log_path, "w") as log:
+                rc = subprocess.run([_tool("lerobot-train"), *argv], stdout=log, stderr=subprocess.STDOUT,
+                                    env=env, check=False).returncode
+        else:
+            proc = self._context().Process(target=_train_child, args=(argv, str(log_path), self.threads))
+            proc.start()
+            proc.join()
+            rc = int(proc.exitcode if proc.exitcode is not None else 1)
+        return rc, time.perf_counter() - t0
+
+    def run_all(self, items: list[tuple[Any, list[str], Path]], done: Callable[[Any, int, float], None]) -> None:
+        """Run ``(key, argv, log)`` items, ``jobs`` at a time, calling ``done(key, rc, wall_s)`` after each."""
+        from tqdm import tqdm
+
+        if not items:
+            return
+        bar = tqdm(total=len(items), desc="train", unit="run")
+
+        def work(item: tuple[Any, list[str], Path]) -> None:
+            key, argv, log = item
+            rc, wall = self.run_one(argv, log)
+            done(key, rc, wall)
+            bar.update(1)
+
+        try:
+            if self.jobs == 1:
+                for it in items:
+                    work(it)
+            else:
+                with ThreadPoolExecutor(self.jobs) as pool:
+                    list(pool.map(work, items))
+        finally:
+            bar.close()
+
+
+# ------------------------------------------------------------------------------------------------
+# The benchmark run
+# ------------------------------------------------------------------------------------------------
+@dataclass
+class Options:
+    """Command-line options of a run (see ``build_parser``)."""
+
+    suite: Suite
+    output_dir: Path
+    fresh: bool = False
+    jobs: int = 1
+    device: str = "cpu"
+    threads: int = 1
+    launcher: str = "fork"
+    machine: str = ""
+    command: str = ""
+    benchmarks_md: Path | None = None
+    images_dir: Path | None = None
+    stages: tuple[str, ...] = ("data", "train", "steer", "eval", "timings", "pictures", "report")
+
+
+STAGES = ("data", "train", "steer", "eval", "timings", "pictures", "report")
+
+
+class Benchmark:
+    """All stages of one benchmark run; each one reuses what an earlier run left in ``output_dir``."""
+
+    def __init__(self, opts: Options) -> None:
+        self.o = opts
+        self.s = opts.suite
+        self.out = opts.output_dir
+        self.failures: list[str] = []
+        self.trainer = Trainer(opts.launcher, opts.jobs, opts.threads)
+
+    # -- layout -------------------------------------------------------------------------------------
+    def data_root(self, task: str) -> Path:
+        return self.out / "data" / task
+
+    def run_dir(self, task: str, method: str) -> Path:
+        return self.out / "train" / task / method
+
+    def ckpt(self, task: str, method: str) -> Path:
+        return self.run_dir(task, method) / "checkpoints" / "last" / "pretrained_model"
+
+    def train_record(self, task: str, method: str) -> Path:
+        return self.out / "train" / task / f"{method}.json"
+
+    def steered_dir(self, task: str, method: str, replay: str, pref: str) -> Path:
+        return self.out / "steered" / task / f"{method}__{replay}__{pref}"
+
+    def eval_path(self, task: str, key: str) -> Path:
+        return self.out / "eval" / task / f"{key}.json"
+
+    def prefs(self, task: str) -> list[str]:
+        from lerobot_restruct.envs import get_task
+
+        defined = get_task(task).preferences
+        return [p for p in self.s.preferences if p in defined]
+
+    def table1_tasks(self) -> list[str]:
+        return [t for t in self.s.tasks if t != "skill_chain"]
+
+    def ablation_tasks(self) -> list[str]:
+        return [t for t in self.s.ablation_tasks if t in self.s.tasks]
+
+    def main_reps(self) -> int:
+        return max(self.s.pmm_trajs)
+
+    # -- stage 1: datasets --------------------------------------------------------------------------
+    def stage_data(self) -> None:
+        from lerobot_restruct.envs.generate import generate_dataset
+
+        for task in self.s.tasks:
+            root = self.data_root(task)
+            if (root / "meta" / "info.json").is_file() and not self.o.fresh:
+                _log(f"  data {task}: reusing {root}")
+                continue
+            if root.exists():
+                shutil.rmtree(root)
+            t0 = time.perf_counter()
+            generate_dataset(task, self.s.episodes, root, seed=0, pixels=self.s.pixels)
+            _log(f"  data {task}: {self.s.episodes} demonstrations in {time.perf_counter() - t0:.1f} s -> {root}")
+
+    # -- stage 2: training --------------------------------------------------------------------------
+    def filtered_episodes(self, task: str, pref: str) -> list[int]:
+        """Indices of the demonstrations whose ground-truth label trace satisfies ``pref``."""
+        from lerobot_restruct.envs import get_task
+        from lerobot_restruct.envs.generate import load_episodes
+        from lerobot_restruct.envs.preferences import satisfies
+
+        formula = get_task(task).preferences[pref].formula
+        eps = load_episodes(self.data_root(task), with_images=False)
+        return [e.episode_index for e in eps if e.labels and satisfies(formula, e.labels)]
+
+    def train_jobs(self) -> list[TrainJob]:
+        """Every training run of the suite, main models first."""
+        jobs: list[TrainJob] = []
+        reps = self.main_reps()
+        rep_args = [f"--policy.extraction.representative_min={reps}",
+                    "--policy.extraction.representative_fraction=1e-9"]
+        for task in self.s.tasks:
+            jobs.append(TrainJob(task, "restruct", "restruct", [*self.s.restruct_args, *rep_args]))
+            jobs.append(TrainJob(task, "act", "act", list(self.s.act_args)))
+            jobs.append(TrainJob(task, "diffusion", "diffusion", list(self.s.diffusion_args)))
+            for pref in self.s.filtered_preferences:
+                if pref in self.prefs(task):
+                    eps = self.filtered_episodes(task, pref)
+                    jobs.append(TrainJob(task, f"act_filtered_{pref}", "act", list(self.s.act_args), episodes=eps))
+        for task in self.ablation_tasks():
+            ckpt = str(self.ckpt(task, "restruct"))
+            jobs.append(TrainJob(task, "restruct_no_ac", "restruct",
+                                 [*self.s.restruct_args, "--policy.use_attention_clamp=false",
+                                  f"--policy.skeleton_path={ckpt}"], needs="restruct"))
+            for k in self.s.pmm_trajs:
+                if k != reps:
+                    jobs.append(TrainJob(task, f"restruct_pmm{k}", "restruct",
+                                         [*self.s.restruct_args, f"--policy.extraction.representative_min={k}",
+                                          "--policy.extraction.representative_fraction=1e-9"]))
+            n = self.s.episodes
+            for frac in self.s.data_fractions:
+                if frac < 1.0:
+                    keep = list(range(max(1, round(frac * n))))
+                    jobs.append(TrainJob(task, f"restruct_data{round(100 * frac)}", "restruct",
+                                         [*self.s.restruct_args, f"--policy.skeleton_path={ckpt}"],
+                                         episodes=keep, needs="restruct"))
+        return jobs
+
+    def train_argv(self, job: TrainJob) -> list[str]:
+        argv = [
+            f"--policy.type={job.policy_type}",
+            f"--dataset.repo_id=local/{job.task}",
+            f"--dataset.root={self.data_root(job.task)}",
+            "--policy.push_to_hub=false",
+            f"--policy.device={self.o.device}",
+            f"--steps={self.s.steps}",
+            f"--batch_size={self.s.batch_size}",
+            f"--save_freq={self.s.steps}",
+            "--num_workers=0",
+            "--wandb.enable=false",
+            "--seed=1000",
+            f"--output_dir={self.run_dir(job.task, job.method)}",
+            *job.args,
+        ]
+        if job.episodes is not None:
+            argv.append(f"--dataset.episodes=[{','.join(str(e) for e in job.episodes)}]")
+        return argv
+
+    def trained(self, task: str, method: str) -> bool:
+        rec = self.train_record(task, method)
+        return (self.ckpt(task, method) / "config.json").is_file() and rec.is_file() and _read_json(rec)["rc"] == 0
+
+    def stage_train(self) -> None:
+        jobs = self.train_jobs()
+        waves = [[j for j in jobs if j.needs is None], [j for j in jobs if j.needs is not None]]
+        for wave in waves:
+            items = []
+            for job in wave:
+                if self.trained(job.task, job.method) and not self.o.fresh:
+                    continue
+                if job.needs and not self.trained(job.task, job.needs):
+                    self._fail(f"train {job.task}/{job.method}: skipped, {job.needs} did not train")
+                    continue
+                if job.episodes is not None and not job.episodes:
+                    self._fail(f"train {job.task}/{job.method}: no demonstration satisfies the preference")
+                    _write_json(self.train_record(job.task, job.method),
+                                {"rc": -1, "reason": "no demonstration satisfies the preference", "episodes": []})
+                    continue
+                run = self.run_dir(job.task, job.method)
+                if run.exists():
+                    shutil.rmtree(run)  # lerobot-train refuses an existing output_dir
+                run.parent.mkdir(parents=True, exist_ok=True)
+                items.append((job, self.train_argv(job), run.parent / f"{job.method}.log"))
+            skipped = len(wave) - len(items)
+            if skipped:
+                _log(f"  train: reusing {skipped} finished or skipped run(s)")
+
+            def done(job: TrainJob, rc: int, wall: float) -> None:
+                rec = {"rc": rc, "wall_s": wall, "policy_type": job.policy_type, "steps": self.s.steps,
+                       "batch_size": self.s.batch_size, "episodes": job.episodes,
+                       "argv": ["lerobot-train", *self.train_argv(job)], "launcher": self.o.launcher}
+                _write_json(self.train_record(job.task, job.method), rec)
+                status = "ok" if rc == 0 else f"FAILED (exit {rc}), see {self.run_dir(job.task, job.method)}.log"
+                _log(f"  train {job.task}/{job.method}: {status} in {wall:.0f} s")
+                if rc != 0:
+                    self.failures.append(f"train {job.task}/{job.method}: exit {rc}")
+
+            self.trainer.run_all(items, done)
+
+    # -- stage 3: steering --------------------------------------------------------------------------
+    def steer_jobs(self) -> list[tuple[str, str, str, str]]:
+        """``(task, method, replay, pref)`` of every steered policy."""
+        out = []
+        for task in self.s.tasks:
+            prefs = self.prefs(task)
+            for pref in prefs:
+                out.append((task, "restruct", "strict", pref))
+            if prefs:
+                out.append((task, "restruct", "none", prefs[0]))
+        for task in self.ablation_tasks():
+            prefs = self.prefs(task)
+            if not prefs:
+                continue
+            for method in self.ablation_methods():
+                out.append((task, method, "strict", prefs[0]))
+        return out
+
+    def ablation_methods(self) -> list[str]:
+        reps = self.main_reps()
+        methods = ["restruct_no_ac"]
+        methods += [f"restruct_pmm{k}" for k in self.s.pmm_trajs if k != reps]
+        methods += [f"restruct_data{round(100 * f)}" for f in self.s.data_fractions if f < 1.0]
+        return methods
+
+    def stage_steer(self) -> None:
+        from tqdm import tqdm
+
+        from lerobot_restruct.envs import get_task
+        from lerobot_restruct.steering import cli as steer_cli
+
+        jobs = self.steer_jobs()
+        for task, method, replay, pref in tqdm(jobs, desc="steer", unit="policy"):
+            target = self.steered_dir(task, method, replay, pref)
+            record = target.parent / f"{target.name}.json"
+            if (target / "config.json").is_file() and record.is_file() and not self.o.fresh:
+                continue
+            if not self.trained(task, method):
+                self._fail(f"steer {task}/{method}/{replay}/{pref}: skipped, {method} did not train")
+                continue
+            if target.exists():
+                shutil.rmtree(target)
+            formula = get_task(task).preferences[pref].formula
+            argv = [f"--policy.path={self.ckpt(task, method)}", f"--preference={formula}", "--syntax=labels",
+                    f"--replay={replay}", f"--output_dir={target}"]
+            target.parent.mkdir(parents=True, exist_ok=True)
+            log_path = target.parent / f"{target.name}.log"
+            t0 = time.perf_counter()
+            with open(log_path, "w") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+                try:
+                    rc = steer_cli.main(argv)
+                except Exception:  # a bug in a lower layer: keep the benchmark going, keep the trace
+                    traceback.print_exc()
+                    rc = 1
+            wall = time.perf_counter() - t0
+            if rc != 0:
+                self._fail(f"steer {task}/{method}/{replay}/{pref}: exit {rc}, see {log_path}")
+                continue
+            info = _read_json(target / "steering.json")
+            _write_json(record, {"wall_s": wall, "argv": ["lerobot-restruct", "steer", *argv],
+                                 "timings_ms": info.get("timings_ms", {}), "formula_over_clusters": info.get("formula"),
+                                 "replay": replay})
+
+    # -- stage 4: evaluation ------------------------------------------------------------------------
+    def eval_jobs(self) -> list[tuple[str, str, Path | None, str | None, str]]:
+        """``(task, key, policy path, preference, trained method)`` of every evaluation."""
+        out: list[tuple[str, str, Path | None, str | None, str]] = []
+        for task in self.s.tasks:
+            prefs = self.prefs(task)
+            for method in ("act", "diffusion"):
+                out.append((task, f"{method}__base", self.ckpt(task, method), None, method))
+                for pref in prefs:  # reject filtering: the unsteered policy judged against the preference
+                    out.append((task, f"{method}__rf__{pref}", self.ckpt(task, method), pref, method))
+            for pref in self.s.filtered_preferences:
+                if pref in prefs:
+                    m = f"act_filtered_{pref}"
+                    out.append((task, f"{m}__{pref}", self.ckpt(task, m), pref, m))
+            out.append((task, "restruct__base", self.ckpt(task, "restruct"), None, "restruct"))
+        for task, method, replay, pref in self.steer_jobs():
+            if method != "restruct":
+                base_key = f"{method}__base"
+                if not any(k == base_key and t == task for t, k, *_ in out):
+                    out.append((task, base_key, self.ckpt(task, method), None, method))
+            path = self.steered_dir(task, method, replay, pref)
+            out.append((task, f"{method}__{replay}__{pref}", path, pref, method))
+        return out
+
+    def stage_eval(self) -> None:
+        from tqdm import tqdm
+
+        from lerobot_restruct.evaluate import evaluate, load_policy
+
+        jobs = self.eval_jobs()
+        todo = [j for j in jobs if self.o.fresh or not self.eval_path(j[0], j[1]).is_file()]
+        if len(todo) < len(jobs):
+            _log(f"  eval: reusing {len(jobs) - len(todo)} finished evaluation(s)")
+        cache: tuple[Path | None, Any] = (None, None)
+        for task, key, path, pref, method in tqdm(todo, desc="eval", unit="eval"):
+            if path is None or not (Path(path) / "config.json").is_file():
+                self._fail(f"eval {task}/{key}: skipped, no checkpoint at {path}")
+                continue
+            try:
+                if cache[0] != path:
+                    cache = (path, load_policy(str(path), self.o.device))
+                result = evaluate(str(path), task, pref, self.s.eval_episodes, self.s.eval_seeds,
+                                  batch_size=self.s.eval_batch, device=self.o.device, progress=False, policy=cache[1])
+            except Exception as e:  # keep the benchmark going; the cell reads "fail"
+                self._fail(f"eval {task}/{key}: {type(e).__name__}: {e}")
+                traceback.print_exc()
+                continue
+            data = result.to_json()
+            data["params"] = sum(p.numel() for p in cache[1][0].parameters())
+            data["method"] = method
+            _write_json(self.eval_path(task, key), data)
+
+    def result(self, task: str, key: str) -> dict[str, Any] | None:
+        p = self.eval_path(task, key)
+        return _read_json(p) if p.is_file() else None
+
+    # -- stage 5: timings ---------------------------------------------------------------------------
+    def stage_timings(self) -> None:
+        path = self.out / "timings.json"
+        data = _read_json(path) if path.is_file() and not self.o.fresh else {}
+        if "latency" not in data:
+            data["latency"] = self.latency()
+            _write_json(path, data)
+        if "dfa" not in data:
+            data["dfa"] = self.dfa_timings()
+            _write_json(path, data)
+
+    def latency(self) -> dict[str, Any]:
+        """``select_action`` latency of the trained policies of the first task, at batch 1 and 32."""
+        import torch
+        from lerobot.envs.utils import preprocess_observation
+        from tqdm import tqdm
+
+        from lerobot_restruct.envs import get_task, make_env
+        from lerobot_restruct.evaluate import load_policy
+
+        task = self.s.tasks[0]
+        spec = get_task(task)
+        rows: list[dict[str, Any]] = []
+        envs = [make_env(task, pixels=self.s.pixels) for _ in range(32)]
+        try:
+            obs = [env.reset(seed=10_000 + i)[0] for i, env in enumerate(envs)]
+        finally:
+            for env in envs:
+                env.close()
+        for method in ("restruct", "act", "diffusion"):
+            path = self.ckpt(task, method)
+            if not (path / "config.json").is_file():
+                rows.append({"policy": method, "error": "not trained"})
+                continue
+            policy, pre, post = load_policy(str(path), self.o.device)
+            for b in (1, 32):
+                batch = preprocess_observation({k: np.stack([o[k] for o in obs[:b]]) for k in obs[0]})
+                batch["task"] = [spec.description] * b
+                batch = pre(batch)
+                for what in ("select_action", "full model call"):
+                    if what == "full model call" and method == "restruct":
+                        continue  # restruct computes every action: select_action is its full call
+                    calls = self.s.latency_calls if what == "select_action" else max(5, self.s.latency_calls // 10)
+                    times = []
+                    policy.reset()
+                    with torch.inference_mode():
+                        for i in tqdm(range(calls + 3), desc=f"latency {method} b{b}", leave=False):
+                            if what == "full model call" or i % 100 == 0:
+                                policy.reset()  # empty action queue: the next call runs the model
+                            t0 = time.perf_counter()
+                            policy.select_action(batch)
+                            if self.o.device.startswith("cuda"):
+                                torch.cuda.synchronize()
+                            times.append(1e3 * (time.perf_counter() - t0))
+                    times = times[3:]  # warm-up
+                    rows.append({"policy": method, "batch": b, "what": what, "calls": len(times),
+                                 "median_ms": statistics.median(times), "p90_ms": float(np.percentile(times, 90)),
+                                 "params": sum(p.numel() for p in policy.parameters())})
+        return {"task": task, "rows": rows}
+
+    def dfa_timings(self) -> dict[str, Any]:
+        """Compile time of each steered formula (over the skeleton's clusters) with builtin, Spot and MONA."""
+        from lerobot_restruct.logic import compile_dfa, spot_available
+        from lerobot_restruct.logic.mona import compile_dfa_mona, mona_available
+        from lerobot_restruct.skeleton import Skeleton
+
+        rows = []
+        for task in self.s.tasks:
+            for pref in self.prefs(task):
+                rec = self.steered_dir(task, "restruct", "strict", pref)
+                info_path = rec / "steering.json"
+                if not info_path.is_file():
+                    continue
+                info = _read_json(info_path)
+                sk = Skeleton.from_json(_read_json(Path(info["base_policy"]) / "config.json")["skeleton"])
+                letters = list(sk.pmm.alphabet)
+                # A refined skeleton (a split cluster) has letters the base lacks: use the DFA's alphabet.
+                letters = list(info.get("dfa", {}).get("alphabet") or letters)
+                row: dict[str, Any] = {"task": task, "preference": pref, "formula": info["formula"],
+                                       "letters": len(letters)}
+                backends: list[tuple[str, Callable[[], Any], bool]] = [
+                    ("builtin", lambda f=info["formula"], a=letters: compile_dfa(f, a, backend="builtin"), True),
+                    ("spot", lambda f=info["formula"], a=letters: compile_dfa(f, a, backend="spot"), spot_available()),
+                    ("mona", lambda f=info["formula"], a=letters: compile_dfa_mona(f, a), mona_available()),
+                ]
+                for name, fn, ok in backends:
+                    if not ok:
+                        row[f"{name}_ms"] = None
+                        continue
+                    times = []
+                    dfa = None
+                    for _ in range(5):
+                        t0 = time.perf_counter()
+                        dfa = fn()
+                        times.append(1e3 * (time.perf_counter() - t0))
+                    row[f"{name}_ms"] = statistics.median(times)
+                    row[f"{name}_states"] = dfa.num_states if dfa is not None else None
+                rows.append(row)
+        return {"rows": rows, "repeats": 5}
+
+    # -- stage 6: pictures --------------------------------------------------------------------------
+    def pictures_dir(self) -> Path:
+        return self.out / "pictures"
+
+    def stage_pictures(self) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")  # files only, no display
+        pics = self.pictures_dir()
+        pics.mkdir(parents=True, exist_ok=True)
+        manifest_path = pics / "pictures.json"
+        manifest = _read_json(manifest_path) if manifest_path.is_file() and not self.o.fresh else {}
+        for task in self.s.tasks:
+            prefs = self.prefs(task)
+            if not prefs:
+                continue
+            src = self.steered_dir(task, "restruct", "strict", prefs[0])
+            for name, dst in (("base_skeleton.png", f"{task}_skeleton_base.png"),
+                              ("steered_skeleton.png", f"{task}_skeleton_{prefs[0]}.png")):
+                if (src / name).is_file():
+                    shutil.copy2(src / name, pics / dst)
+                    manifest.setdefault("skeletons", {}).setdefault(task, {})[name.split("_")[0]] = dst
+        for task in self.table1_tasks():
+            name = f"{task}_episode_length_phi1.png"
+            info = self.episode_length_figure(task, pics / name)
+            if info:
+                manifest.setdefault("episode_lengths", {})[task] = {"file": name, **info}
+        tube = self.s.tube_task if self.s.tube_task in self.s.tasks else None
+        if tube and ("tubes" not in manifest or self.o.fresh):
+            info = self.deviation_tubes(tube, pics / f"{tube}_deviation_tubes.png")
+            if info:
+                manifest["tubes"] = {"file": f"{tube}_deviation_tubes.png", **info}
+        _write_json(manifest_path, manifest)
+
+    def best_baseline(self, task: str, pref: str | None) -> str | None:
+        """The reject-filtering baseline with the highest SRP for ``pref`` (Base SR when ``pref`` is None)."""
+        best, score = None, -1.0
+        for method in ("act", "diffusion"):
+            r = self.result(task, f"{method}__base" if pref is None else f"{method}__rf__{pref}")
+            if r is not None:
+                s = r["sr"] if pref is None else r["srp"]
+                if s > score:
+                    best, score = method, s
+        return best
+
+    def episode_length_figure(self, task: str, path: Path) -> dict[str, Any] | None:
+        import matplotlib.pyplot as plt
+
+        prefs = self.prefs(task)
+        if "phi1" not in prefs:
+            return None
+        series = {}
+        r = self.result(task, "restruct__strict__phi1")
+        if r is not None:
+            series["ReStruct (steered)"] = [e["length"] for e in r["records"] if e["success"] and e["satisfied"]]
+        base = self.best_baseline(task, "phi1")
+        if base is not None:
+            rb = self.result(task, f"{base}__rf__phi1")
+            if rb is not None:
+                series[f"{METHOD_NAMES[base]} (reject filtering)"] = [
+                    e["length"] for e in rb["records"] if e["success"] and e["satisfied"]]
+        if not series:
+            return None
+        fig, ax = plt.subplots(figsize=(5, 3.2), dpi=110)
+        all_len = [x for v in series.values() for x in v] or [0, 1]
+        bins = np.linspace(min(all_len), max(all_len) + 1, 16)
+        for (label, vals), color in zip(series.items(), ("tab:blue", "tab:orange"), strict=False):
+            ax.hist(vals, bins=bins, alpha=0.6, label=f"{label}, n={len(vals)}", color=color)
+        ax.set_xlabel("episode length (steps) of successful phi1 rollouts")
+        ax.set_ylabel("rollouts")
+        ax.set_title(f"{task}: episode-length distribution (phi1)")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(path)
+        plt.close(fig)
+        return {name: {"n": len(v), "median": statistics.median(v) if v else None} for name, v in series.items()}
+
+    def deviation_tubes(self, task: str, path: Path) -> dict[str, Any] | None:
+        """Noise-perturbed rollouts from one start against the expert's reference trajectory (paper's "error")."""
+        import matplotlib.pyplot as plt
+
+        from lerobot_restruct.evaluate import load_policy
+
+        prefs = self.prefs(task)
+        if not prefs:
+            return None
+        pref = prefs[0]
+        ref, boundaries = reference_trajectory(task, pref, seed=TUBE_SEED)
+        candidates = [("ReStruct (steered)", self.steered_dir(task, "restruct", "strict", pref))]
+        base = self.best_baseline(task, pref)
+        if base is not None:
+            candidates.append((f"{METHOD_NAMES[base]} (unsteered)", self.ckpt(task, base)))
+        fpath = self.ckpt(task, f"act_filtered_{pref}")
+        if (fpath / "config.json").is_file():
+            candidates.append((f"ACT retrained on {pref} demos", fpath))
+        curves: dict[str, np.ndarray] = {}
+        for label, ckpt in candidates:
+            if not (Path(ckpt) / "config.json").is_file():
+                continue
+            policy, pre, post = load_policy(str(ckpt), self.o.device)
+            curves[label] = perturbed_deviation(policy, pre, post, task, ref, self.s.tube_rollouts,
+                                                self.s.tube_noise, seed=TUBE_SEED, pixels=self.s.pixels)
+        if not curves:
+            return None
+        fig, ax = plt.subplots(figsize=(7, 3.4), dpi=110)
+        summary = {}
+        for (label, dev), color in zip(curves.items(), ("tab:blue", "tab:orange", "tab:green"), strict=False):
+            t = np.arange(dev.shape[1])
+            lo, med, hi = np.percentile(dev, [10, 50, 90], axis=0)
+            ax.fill_between(t, lo, hi, alpha=0.25, color=color)
+            ax.plot(t, med, color=color, label=label)
+            summary[label] = {"mean_median_deviation_m": float(med.mean()),
+                              "mean_band_width_m": float((hi - lo).mean())}
+        for b in boundaries:
+            ax.axvline(b, color="grey", lw=0.7, ls="--")
+        ax.set_xlabel("step (dashed: skill boundaries of the reference)")
+        ax.set_ylabel("gripper distance to reference (m)")
+        ax.set_title(f"{task} {pref}: {self.s.tube_rollouts} noise-perturbed rollouts (sigma={self.s.tube_noise}), "
+                     "median and 10-90 %", fontsize=9)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(path)
+        plt.close(fig)
+        return {"preference": pref, "seed": TUBE_SEED, "rollouts": self.s.tube_rollouts, "noise": self.s.tube_noise,
+                "reference_length": len(ref), "summary": summary}
+
+    # -- stage 7: report ----------------------------------------------------------------------------
+    def results(self) -> dict[str, Any]:
+        """Everything measured, gathered from the stages' files."""
+        evals: dict[str, dict[str, Any]] = {}
+        for task, key, *_ in self.eval_jobs():
+            r = self.result(task, key)
+            if r is not None:
+                r = {k: v for k, v in r.items() if k != "records"}
+            evals.setdefault(task, {})[key] = r
+        train = {}
+        for job in self.train_jobs():
+            rec = self.train_record(job.task, job.method)
+            train.setdefault(job.task, {})[job.method] = _read_json(rec) if rec.is_file() else None
+        steer = {}
+        for task, method, replay, pref in self.steer_jobs():
+            d = self.steered_dir(task, method, replay, pref)
+            rec = d.parent / f"{d.name}.json"
+            steer.setdefault(task, {})[f"{method}__{replay}__{pref}"] = _read_json(rec) if rec.is_file() else None
+        timings = _read_json(self.out / "timings.json") if (self.out / "timings.json").is_file() else {}
+        pics = self.pictures_dir() / "pictures.json"
+        return {
+            "suite": asdict(self.s),
+            "command": self.o.command,
+            "machine": self.o.machine,
+            "device": self.o.device,
+            "commit": _git_commit(),
+            "date": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+            "python": platform.python_version(),
+            "train": train,
+            "steer": steer,
+            "eval": evals,
+            "timings": timings,
+            "pictures": _read_json(pics) if pics.is_file() else {},
+            "targets": self.targets(),
+            "failures": self.failures,
+        }
+
+    def targets(self) -> list[dict[str, Any]]:
+        """The issue's targets per task and preference: SRP margin >= 30 points, base SR within 5 points."""
+        rows = []
+        for task in self.s.tasks:
+            base = self.best_baseline(task, None)
+            r_base = self.result(task, "restruct__base")
+            b_base = self.result(task, f"{base}__base") if base else None
+            for pref in self.prefs(task):
+                bb = self.best_baseline(task, pref)
+                rb = self.result(task, f"{bb}__rf__{pref}") if bb else None
+                rs = self.result(task, f"restruct__strict__{pref}")
+                row: dict[str, Any] = {"task": task, "preference": pref, "best_baseline": bb,
+                                       "restruct_srp": rs["srp"] if rs else None,
+                                       "baseline_srp": rb["srp"] if rb else None,
+                                       "restruct_base_sr": r_base["sr"] if r_base else None,
+                                       "baseline_base_sr": b_base["sr"] if b_base else None}
+                row["srp_margin_met"] = (None if rs is None or rb is None else rs["srp"] - rb["srp"] >= 0.30 - 1e-9)
+                row["base_sr_met"] = (None if r_base is None or b_base is None
+                                      else r_base["sr"] >= b_base["sr"] - 0.05 - 1e-9)
+                rows.append(row)
+        return rows
+
+    def stage_report(self) -> None:
+        res = self.results()
+        _write_json(self.out / "results.json", res)
+        md = render_report(res, image_prefix="pictures")
+        path = self.out / f"BENCHMARKS_{self.s.name}.md"
+        path.write_text(f"# Suite benchmark (lerobot-restruct benchmark --suite {self.s.name})\n\n{md}")
+        _log(f"  report: {path}")
+        prefix = "pictures"
+        if self.o.images_dir is not None:
+            self.o.images_dir.mkdir(parents=True, exist_ok=True)
+            for f in sorted(self.pictures_dir().glob("*.png")):
+                shutil.copy2(f, self.o.images_dir / f.name)
+            root = self.o.benchmarks_md.parent if self.o.benchmarks_md else Path.cwd()
+            try:
+                prefix = os.path.relpath(self.o.images_dir, root)
+            except ValueError:
+                prefix = str(self.o.images_dir)
+            _log(f"  pictures copied to {self.o.images_dir}")
+        if self.o.benchmarks_md is not None:
+            section = f"## Suite benchmark (lerobot-restruct benchmark --suite {self.s.name})"
+            body = render_report(res, image_prefix=prefix)
+            replace_section(self.o.benchmarks_md, section, body)
+            _log(f"  {self.o.benchmarks_md}: section {section!r} updated")
+
+    # -- driver -------------------------------------------------------------------------------------
+    def _fail(self, msg: str) -> None:
+        self.failures.append(msg)
+        _log(f"  {msg}")
+
+    def run(self) -> int:
+        t0 = time.perf_counter()
+        self.out.mkdir(parents=True, exist_ok=True)
+        stages: list[tuple[str, Callable[[], None]]] = [
+            ("data", self.stage_data), ("train", self.stage_train), ("steer", self.stage_steer),
+            ("eval", self.stage_eval), ("timings", self.stage_timings), ("pictures", self.stage_pictures),
+            ("report", self.stage_report),
+        ]
+        chosen = [(n, f) for n, f in stages if n in self.o.stages]
+        for i, (name, fn) in enumerate(chosen, 1):
+            _log(f"\n[{i}/{len(chosen)}] {name}  ({time.perf_counter() - t0:.0f} s so far)")
+            fn()
+        _log(f"\nbenchmark {self.s.name} finished in {time.perf_counter() - t0:.0f} s; results: {self.out}")
+        if self.failures:
+            _log(f"{len(self.failures)} failure(s):\n  " + "\n  ".join(self.failures))
+            return 1
+        return 0
+
+
+# ------------------------------------------------------------------------------------------------
+# Deviation tubes
+# ------------------------------------------------------------------------------------------------
+TUBE_SEED = 4242
+
+
+def _reference_expert(task: str, pref: str, env: Any, rng: np.random.Generator) -> Any:
+    """The scripted expert that does what ``pref`` asks from the env's current start (noise-free)."""
+    from lerobot_restruct.envs import get_task, make_expert
+
+    spec = get_task(task)
+    p = spec.preferences[pref]
+    order = getattr(p, "order", None)
+    if order and "skill_labels" in spec.extra:
+        from lerobot_restruct.envs.skill_chain import SkillChainExpert
+
+        by_label = {v: k for k, v in spec.extra["skill_labels"].items()}
+        return SkillChainExpert(env.unwrapped, "all", rng, 0.0, skills=[by_label[lab] for lab in order])
+    mode = p.mode if p.mode is not None else spec.modes[0]
+    return make_expert(spec, env, mode, rng, 0.0)
+
+
+def reference_trajectory(task: str, pref: str, seed: int) -> tuple[np.ndarray, list[int]]:
+    """The expert's gripper positions ``[T, 3]`` from start ``seed``, and the steps where a new label first holds
+    among the preference's skill labels (or the steps where the labels change, for tasks without skills)."""
+    from lerobot_restruct.envs import get_task, make_env
+
+    spec = get_task(task)
+    order = list(getattr(spec.preferences[pref], "order", None) or [])
+    env = make_env(task)
+    try:
+        obs, info = env.reset(seed=seed)
+        expert = _reference_expert(task, pref, env, np.random.default_rng(seed))
+        pos, boundaries, seen = [np.asarray(obs["agent_pos"][:3], dtype=np.float64)], [], set()
+        for t in range(spec.max_episode_steps):
+            obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+            pos.append(np.asarray(obs["agent_pos"][:3], dtype=np.float64))
+            new = set(info["labels"]) & set(order) - seen
+            if new:
+                boundaries.append(t + 1)
+                seen |= new
+            if terminated or truncated or (order and seen == set(order)):
+                break
+    finally:
+        env.close()
+    return np.stack(pos), boundaries
+
+
+def perturbed_deviation(
+    policy: Any, pre: Any, post: Any, task: str, ref: np.ndarray, n: int, noise: float, seed: int,
+    pixels: bool = False,
+) -> np.ndarray:
+    """``[n, len(ref)]`` distances of the gripper to the reference at each step, over ``n`` rollouts from one
+    start with Gaussian action noise (std ``noise``); a rollout that ends early keeps its last distance."""
+    import torch
+    from lerobot.envs.utils import preprocess_observation
+
+    from lerobot_restruct.envs import get_task, make_env
+
+    spec = get_task(task)
+    rng = np.random.default_rng(seed)
+    envs = [make_env(task, pixels=pixels) for _ in range(n)]
+    horizon = len(ref)
+    dev = np.zeros((n, horizon))
+    try:
+        obs = [env.reset(seed=seed)[0] for env in envs]
+        done = np.zeros(n, bool)
+        policy.reset()
+        for t in range(horizon):
+            pos = np.stack([o["agent_pos"][:3] for o in obs])
+            dev[:, t] = np.where(done, dev[:, max(t - 1, 0)], np.linalg.norm(pos - ref[t], axis=1))
+            if t == horizon - 1 or done.all():
+                dev[:, t:] = dev[:, t : t + 1]
+                break
+            batch = preprocess_observation({k: np.stack([o[k] for o in obs]) for k in obs[0]})
+            batch["task"] = [spec.description] * n
+            with torch.inference_mode():
+                action = post(policy.select_action(pre(batch))).to("cpu").numpy()
+            action = np.clip(action + rng.normal(0.0, noise, action.shape), -1.0, 1.0).astype(np.float32)
+            for j, env in enumerate(envs):
+                if not done[j]:
+                    obs[j], _, term, trunc, _ = env.step(action[j])
+                    done[j] = bool(term or trunc)
+    finally:
+        for env in envs:
+            env.close()
+    return dev
+
+
+# ------------------------------------------------------------------------------------------------
+# Markdown report
+# ------------------------------------------------------------------------------------------------
+def _row(cells: Iterable[Any]) -> str:
+    return "| " + " | ".join(str(c) for c in cells) + " |"
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    lines = [_row(header), "|" + "|".join("---" for _ in header) + "|"]
+    lines += [_row(r) for r in rows]
+    return "\n".join(lines)
+
+
+def _get(res: dict[str, Any], task: str, key: str) -> dict[str, Any] | None:
+    return (res["eval"].get(task) or {}).get(key)
+
+
+def _prefs(res: dict[str, Any], task: str) -> list[str]:
+    from lerobot_restruct.envs import get_task
+
+    defined = get_task(task).preferences
+    return [p for p in res["suite"]["preferences"] if p in defined]
+
+
+def _provenance(res: dict[str, Any], what: str = "") -> str:
+    s = res["suite"]
+    seeds = ",".join(str(x) for x in s["eval_seeds"])
+    return (f"*{what}Command: `{res['command']}`; evaluation seeds {seeds} x {s['eval_episodes']} episodes "
+            f"(= {len(s['eval_seeds']) * s['eval_episodes']} rollouts a cell); training: {s['steps']} steps, batch "
+            f"{s['batch_size']}, seed 1000, {s['episodes']} demonstrations a task (generation seed 0); "
+            f"machine: {res['machine']}; commit {res['commit']}, {res['date']}.*")
+
+
+def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
+    """The paper-style tables of a ``results.json``, as markdown (headings at level 3)."""
+    s = res["suite"]
+    out: list[str] = []
+    out.append(
+        "ReStruct against LeRobot's ACT and Diffusion Policy trained with `lerobot-train` on the same "
+        "demonstrations and step budget. Baselines are steered by **reject filtering**, as the paper's "
+        "behaviour-cloning baselines: the policy runs unsteered and a rollout counts only if it satisfies the "
+        "preference, so their preference SR equals their SRP. ReStruct is steered with "
+        "`lerobot-restruct steer --syntax=labels` (LTLf over the task's labels, grounded to clusters). SR/SRP in %, "
+        "mean over seeds; SRP is judged on the simulator's ground-truth labels.")
+    out.append(_provenance(res))
+    out.append(
+        "Model sizes: ACT " + (" ".join(f"`{a}`" for a in s["act_args"]) or "LeRobot defaults")
+        + "; Diffusion " + (" ".join(f"`{a}`" for a in s["diffusion_args"]) or "LeRobot defaults")
+        + "; ReStruct " + (" ".join(f"`{a}`" for a in s["restruct_args"]) or "defaults")
+        + f", {max(s['pmm_trajs'])} representative trajectories. Everything else is LeRobot's default."
+        + (" Observations include camera images." if s["pixels"] else " Observations: state and environment state.")
+    )
+    if res["failures"]:
+        out.append("**Failures in this run** (their cells read `fail`): " + "; ".join(res["failures"]))
+
+    # Table 1
+    t1 = [t for t in s["tasks"] if t != "skill_chain"]
+    if t1:
+        out.append("### Table 1: Base SR and preference SR/SRP")
+        header = ["Method"]
+        for t in t1:
+            header.append(f"{t} Base SR")
+            for p in _prefs(res, t):
+                header += [f"{t} {p} SR", f"{t} {p} SRP"]
+        rows = []
+        for m in ("act", "diffusion"):
+            row: list[Any] = [f"{METHOD_NAMES[m]} (reject filtering)"]
+            for t in t1:
+                b = _get(res, t, f"{m}__base")
+                row.append(_pct(b["sr"] if b else None))
+                for p in _prefs(res, t):
+                    r = _get(res, t, f"{m}__rf__{p}")
+                    row += [_pct(r["srp"] if r else None)] * 2
+            rows.append(row)
+        row = ["ACT retrained on preference-filtered demos"]
+        for t in t1:
+            row.append("—")
+            for p in _prefs(res, t):
+                r = _get(res, t, f"act_filtered_{p}__{p}")
+                row += [_pct(r["sr"]) if r else "—", _pct(r["srp"]) if r else "—"]
+        rows.append(row)
+        row = ["**ReStruct**"]
+        for t in t1:
+            b = _get(res, t, "restruct__base")
+            row.append(_pct(b["sr"] if b else None))
+            for p in _prefs(res, t):
+                r = _get(res, t, f"restruct__strict__{p}")
+                row += [_pct(r["sr"] if r else None), _pct(r["srp"] if r else None)]
+        rows.append(row)
+        out.append(_table(header, rows))
+        out.append("The ACT retrain row is not in the paper: it is the LeRobot user's other option (retraining on "
+                   "the demonstrations that satisfy the preference), with the same step budget; — where no "
+                   "demonstration satisfies the preference or it was not run (only for "
+                   f"{', '.join(s['filtered_preferences'])}).")
+
+    # Table 3
+    if "skill_chain" in s["tasks"]:
+        out.append("### Table 3: skill_chain, first k of 5 skills in the asked order (%)")
+        prefs = _prefs(res, "skill_chain")
+        header = ["Method", "Params (M)"] + [f"{p} {k}/5" for p in prefs for k in (3, 4, 5)]
+        rows = []
+        keys = [("ACT (reject filtering)", "act__rf__{p}"),
+                ("Diffusion Policy (reject filtering)", "diffusion__rf__{p}"),
+                ("ACT retrained on preference-filtered demos", "act_filtered_{p}__{p}"),
+                ("**ReStruct**", "restruct__strict__{p}")]
+        for label, pattern in keys:
+            row = [label]
+            params = None
+            cells = []
+            for p in prefs:
+                r = _get(res, "skill_chain", pattern.format(p=p))
+                params = params or (r or {}).get("params")
+                for k in (3, 4, 5):
+                    cells.append(_pct((r.get("k_of_5") or {}).get(f"{k}/5")) if r else "—")
+            row.append(f"{params / 1e6:.2f}" if params else "—")
+            rows.append(row + cells)
+        out.append(_table(header, rows))
+        out.append("For the unsteered baselines k/5 is measured on their own rollouts: how far they get in the asked "
+                   "order by chance (the demonstrations do random subsets of the skills in random orders).")
+
+    # Table 4
+    abl_tasks = [t for t in s["tasks"] if t != "skill_chain" and _prefs(res, t)]
+    if abl_tasks:
+        out.append("### Table 4: ablations (phi1)")
+        header = ["Method"] + [f"{t} {c}" for t in abl_tasks for c in ("Base SR", "phi1 SR", "phi1 SRP")]
+        rows = []
+        for label, base_key, key in (("**ReStruct**", "restruct__base", "restruct__strict__phi1"),
+                                     ("w/o Replay", "restruct__base", "restruct__none__phi1"),
+                                     ("w/o Attention + Clamp", "restruct_no_ac__base", "restruct_no_ac__strict__phi1")):
+            row = [label]
+            for t in abl_tasks:
+                b, r = _get(res, t, base_key), _get(res, t, key)
+                ran = t in s["ablation_tasks"] or "no_ac" not in key
+                row += ([_pct(b["sr"] if b else None), _pct(r["sr"] if r else None), _pct(r["srp"] if r else None)]
+                        if ran else ["—"] * 3)
+            rows.append(row)
+        out.append(_table(header, rows))
+        out.append("w/o Replay: the product skeleton with the base action lists (`--replay none`); its Base SR is "
+                   "ReStruct's (same unsteered policy). w/o Attention + Clamp: trained separately with "
+                   "`--policy.use_attention_clamp=false` on ReStruct's skeleton (each list collapses to its mean); "
+                   f"trained only on {', '.join(s['ablation_tasks'])} (— elsewhere).")
+
+        ab = [t for t in s["ablation_tasks"] if t in s["tasks"]]
+        if ab:
+            out.append("### Appendix: representative trajectories for the PMM (PMM-data ablation, phi1)")
+            header = ["Method"] + [f"{t} {c}" for t in ab for c in ("Base SR", "phi1 SR", "phi1 SRP")]
+            rows = []
+            top = max(s["pmm_trajs"])
+            for k in sorted(s["pmm_trajs"], reverse=True):
+                m = "restruct" if k == top else f"restruct_pmm{k}"
+                row = [f"**ReStruct ({k} trajs)**" if k == top else f"- {k} trajs"]
+                for t in ab:
+                    b, r = _get(res, t, f"{m}__base"), _get(res, t, f"{m}__strict__phi1")
+                    row += [_pct(b["sr"] if b else None), _pct(r["sr"] if r else None), _pct(r["srp"] if r else None)]
+                rows.append(row)
+            out.append(_table(header, rows))
+            out.append("Each row is trained separately (`--policy.extraction.representative_min=K`), on 100 % of the "
+                       "demonstrations; with fewer demonstrations than K all of them are representative.")
+            out.append("### Appendix: demonstrations for the base policy (base-data ablation, phi1)")
+            rows = []
+            for f in sorted(s["data_fractions"], reverse=True):
+                m = "restruct" if f >= 1.0 else f"restruct_data{round(100 * f)}"
+                row = [f"**ReStruct ({round(100 * f)} % demos)**" if f >= 1.0 else f"- {round(100 * f)} % demos"]
+                for t in ab:
+                    b, r = _get(res, t, f"{m}__base"), _get(res, t, f"{m}__strict__phi1")
+                    row += [_pct(b["sr"] if b else None), _pct(r["sr"] if r else None), _pct(r["srp"] if r else None)]
+                rows.append(row)
+            out.append(_table(header, rows))
+            out.append("The controller is trained on the first X % of the demonstrations (`--dataset.episodes`); "
+                       "the skeleton is ReStruct's, extracted from all of them (`--policy.skeleton_path`).")
+
+    # Timings
+    out.append("### Timings")
+    lat = (res["timings"] or {}).get("latency")
+    if lat:
+        rows = []
+        for r in lat["rows"]:
+            if "error" in r:
+                rows.append([r["policy"], "—", "—", "—", "—", r["error"]])
+                continue
+            rows.append([METHOD_NAMES.get(r["policy"], r["policy"]), r["batch"], r["what"], f"{r['median_ms']:.3f}",
+                         f"{r['p90_ms']:.3f}", f"{r['params'] / 1e6:.2f}"])
+        out.append(f"`select_action` latency on {lat['task']} observations (trained checkpoints, device "
+                   f"{res['device']}, torch threads 1). ACT and Diffusion act in chunks: their `select_action` "
+                   "mostly pops a queue, so a full model call (empty queue) is shown too.")
+        out.append(_table(["Policy", "Batch", "What", "Median ms", "p90 ms", "Params (M)"], rows))
+    rows = []
+    for t in s["tasks"]:
+        for p in _prefs(res, t):
+            st = (res["steer"].get(t) or {}).get(f"restruct__strict__{p}")
+            tr = (res["train"].get(t) or {}).get(f"act_filtered_{p}")
+            if st is None and tr is None:
+                continue
+            compute = (st or {}).get("timings_ms", {}).get("total")
+            n_eps = len(tr["episodes"]) if tr and tr.get("episodes") is not None else None
+            retrain = tr.get("wall_s") if tr and tr.get("rc") == 0 else None
+            rows.append([t, p, f"{compute:.1f}" if compute is not None else "fail",
+                         f"{st['wall_s']:.1f}" if st else "fail",
+                         f"{retrain:.0f}" if retrain is not None else ("no demos" if n_eps == 0 else "—"),
+                         n_eps if n_eps is not None else "—",
+                         f"{retrain / st['wall_s']:.0f}x" if retrain and st else "—"])
+    if rows:
+        out.append(f"Steering against retraining: ReStruct's steering compute (parse, ground, DFA, product, replay) "
+                   f"and the whole `lerobot-restruct steer` call (load, steer, save, pictures), against "
+                   f"`lerobot-train` of ACT on the demonstrations that satisfy the preference ({s['steps']} "
+                   f"steps, batch {s['batch_size']}; wall time of the run, data loading and saving included).")
+        out.append(_table(["Task", "Pref", "Steer compute ms", "Steer CLI s", "ACT retrain s", "Demos kept",
+                           "Retrain / steer"], rows))
+    dfa = (res["timings"] or {}).get("dfa")
+    if dfa and dfa["rows"]:
+        rows = []
+        for r in dfa["rows"]:
+            def ms(k: str, r: dict[str, Any] = r) -> str:
+                return "n/a" if r.get(k) is None else f"{r[k]:.2f}"
+            rows.append([r["task"], r["preference"], r["letters"], r.get("builtin_states", "—"), ms("builtin_ms"),
+                         ms("spot_ms"), ms("mona_ms")])
+        out.append(f"DFA compile time of each steered formula over the skeleton's clusters (median of "
+                   f"{dfa['repeats']}; MONA through ltlf2dfa, a subprocess per formula).")
+        out.append(_table(["Task", "Pref", "Letters", "DFA states", "builtin ms", "Spot ms", "MONA ms"], rows))
+
+    # Pictures
+    pics = res.get("pictures") or {}
+    if pics:
+        out.append("### Pictures")
+        for t, d in (pics.get("skeletons") or {}).items():
+            items = [f"![{t} {k}]({image_prefix}/{f})" for k, f in sorted(d.items())]
+            out.append(f"{t}: skeleton before (base) and after steering with phi1.\n\n" + "\n".join(items))
+        for t, d in (pics.get("episode_lengths") or {}).items():
+            desc = ", ".join(f"{k}: n={v['n']}, median {v['median']}" for k, v in d.items() if isinstance(v, dict))
+            out.append(f"{t}: episode lengths of successful phi1 rollouts ({desc}).\n\n"
+                       f"![{t} episode lengths]({image_prefix}/{d['file']})")
+        tube = pics.get("tubes")
+        if tube:
+            desc = "; ".join(f"{k}: mean median deviation {v['mean_median_deviation_m']:.3f} m, mean 10-90 % band "
+                             f"{v['mean_band_width_m']:.3f} m" for k, v in tube["summary"].items())
+            out.append(f"Deviation tubes ({tube['preference']}): {tube['rollouts']} rollouts from start seed "
+                       f"{tube['seed']}, Gaussian action noise std {tube['noise']}, gripper distance to the scripted "
+                       f"expert's noise-free reference doing the preference ({desc}).\n\n"
+                       f"![deviation tubes]({image_prefix}/{tube['file']})")
+
+    # Targets
+    tg = res.get("targets") or []
+    if tg:
+        out.append("### Targets")
+        rows = []
+        for r in tg:
+            def yn(v: bool | None) -> str:
+                return "n/a" if v is None else ("met" if v else "**missed**")
+            rows.append([r["task"], r["preference"], METHOD_NAMES.get(r["best_baseline"] or "", "—"),
+                         _pct(r["restruct_srp"]), _pct(r["baseline_srp"]), yn(r["srp_margin_met"]),
+                         _pct(r["restruct_base_sr"]), _pct(r["baseline_base_sr"]), yn(r["base_sr_met"])])
+        out.append("Issue targets: ReStruct's SRP at least 30 points above the best reject-filtering baseline's, "
+                   "and its Base SR within 5 points of the best baseline's.")
+        out.append(_table(["Task", "Pref", "Best baseline", "ReStruct SRP", "Baseline SRP", "SRP +30",
+                           "ReStruct Base SR", "Baseline Base SR", "Base SR -5"], rows))
+    return "\n\n".join(out) + "\n"
+
+
+def replace_section(path: Path, heading: str, body: str) -> None:
+    """Replace the ``heading`` section of a markdown file (up to the next ``## `` heading) with ``body``.
+
+    The file is created when absent; a missing section is appended. Other sections are kept byte for byte.
+    """
+    text = path.read_text() if path.is_file() else "# Benchmarks\n"
+    block = f"{heading}\n\n{body.rstrip()}\n"
+    lines = text.splitlines(keepends=True)
+    start = next((i for i, ln in enumerate(lines) if ln.rstrip("\n") == heading), None)
+    if start is None:
+        new = text.rstrip("\n") + "\n\n" + block
+    else:
+        end = next((j for j in range(start + 1, len(lines)) if lines[j].startswith("## ")), len(lines))
+        tail = "".join(lines[end:])
+        new = "".join(lines[:start]) + block + ("\n" + tail if tail else "")
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(new)
+    os.replace(tmp, path)
+
+
+# ------------------------------------------------------------------------------------------------
+# CLI
+# ------------------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``lerobot-restruct benchmark``."""
+    p = argparse.ArgumentParser(
+        prog="lerobot-restruct benchmark",
+        description="Benchmark ReStruct against LeRobot's ACT and Diffusion Policy (trained with lerobot-train on "
+        "the same demonstrations), with the paper's tables, ablations, timings and pictures.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--suite", default="small", choices=sorted(SUITES), help="micro (CI), small (2 CPU cores, <= 60 "
+                   "min, the default of BENCHMARKS.md) or full (GPU, images)")
+    p.add_argument("--tasks", default=None, help="comma-separated subset of the suite's tasks")
+    p.add_argument("--output_dir", required=True, help="where everything is written (reused on a rerun)")
+    p.add_argument("--fresh", action="store_true", help="redo every stage instead of reusing finished outputs")
+    p.add_argument("--jobs", type=int, default=None, help="trainings run side by side (default: 2 on CPU, 1 on GPU)")
+    p.add_argument("--device", default="cpu", help="torch device for training and evaluation (cpu, cuda)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per process (default 1)")
+    p.add_argument("--launcher", default="fork", choices=["fork", "exec"],
+                   help="fork: lerobot-train's main() in processes forked from a pre-imported server (default); "
+                   "exec: the lerobot-train executable")
+    p.add_argument("--stages", default=",".join(STAGES), help=f"comma-separated stages to run (default all: "
+                   f"{','.join(STAGES)}); skipped ones are read from output_dir")
+    p.add_argument("--machine", default=None, help="machine description for the report (default: '<n>-core CPU dev "
+                   "box' [+ GPU name])")
+    p.add_argument("--benchmarks_md", default="auto", help="markdown file whose suite section is replaced; auto: "
+                   "the project's BENCHMARKS.md for small/full, none for micro; 'none' to skip")
+    p.add_argument("--images_dir", default="auto", help="where the report's pictures are copied; auto: "
+                   "docs/images/benchmark (small) or docs/images/benchmark/full, none for micro; 'none' to skip")
+    return p
+
+
+def options_from_args(args: argparse.Namespace, argv: Sequence[str]) -> Options:
+    """Validate the parsed arguments into ``Options``; raises ``ValueError`` saying what is wrong."""
+    from lerobot_restruct.envs import TASKS
+
+    suite = SUITES[args.suite]
+    if args.tasks:
+        tasks = tuple(t.strip() for t in args.tasks.split(",") if t.strip())
+        unknown = [t for t in tasks if t not in TASKS]
+        if unknown:
+            raise ValueError(f"--tasks: unknown task(s) {unknown}; valid tasks: {sorted(TASKS)}")
+        suite = replace(suite, tasks=tasks)
+    stages = tuple(x.strip() for x in args.stages.split(",") if x.strip())
+    bad = [x for x in stages if x not in STAGES]
+    if bad or not stages:
+        raise ValueError(f"--stages: unknown stage(s) {bad or '(none given)'}; valid stages: {', '.join(STAGES)}")
+    if args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    jobs = args.jobs if args.jobs is not None else (1 if args.device.startswith("cuda") else 2)
+    if jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {jobs}")
+    root = project_root() or Path.cwd()
+
+    def where(value: str, default: Path | None) -> Path | None:
+        if value == "none":
+            return None
+        if value == "auto":
+            return default if suite.name != "micro" else None
+        return Path(value)
+
+    images_default = root / "docs" / "images" / "benchmark" / ("" if suite.name == "small" else suite.name)
+    return Options(
+        suite=suite,
+        output_dir=Path(args.output_dir),
+        fresh=args.fresh,
+        jobs=jobs,
+        device=args.device,
+        threads=args.threads,
+        launcher=args.launcher,
+        machine=args.machine or default_machine(args.device),
+        command="lerobot-restruct benchmark " + " ".join(argv),
+        benchmarks_md=where(args.benchmarks_md, root / "BENCHMARKS.md"),
+        images_dir=where(args.images_dir, images_default),
+        stages=stages,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``lerobot-restruct benchmark``; 0 when every stage succeeded, 1 on failures, 2 on usage."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    try:
+        opts = options_from_args(args, argv)
+    except ValueError as e:
+        print(f"lerobot-restruct benchmark: error: {e}", file=sys.stderr)
+        return 2
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    os.environ["OMP_NUM_THREADS"] = str(opts.threads)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import torch
+
+    torch.set_num_threads(opts.threads)
+    return Benchmark(opts).run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
