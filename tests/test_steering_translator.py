@@ -245,11 +245,13 @@ def test_images_from_the_dataset_are_sent(tmp_path) -> None:
             img = np.zeros((8, 8, 3), np.uint8)
             img[..., 0], img[..., 1] = tr.episode * 40, t * 20
             ds.add_frame({"observation.state": np.asarray(tr.features[t], np.float32), "observation.image": img,
-                          "action": np.asarray(tr.actions[t], np.float32), "task": "stack"})
+                          "action": np.asarray(tr.actions[t], np.float32), "task": "stack the blocks"})
         ds.save_episode()
     ds.finalize()
+    # The dataset and the task description are found through the skeleton's provenance, as extraction records it.
+    sk.meta = {"dataset": {"root": str(root), "repo_id": "local/images", "episodes": 5}}
     with ScriptedVLM(["NO", "F_c3"]) as vlm:
-        translator(vlm.url, dataset_root=root, images_per_cluster=3).translate("finish", sk)
+        translator(vlm.url, images_per_cluster=3).translate("finish", sk)
     content = vlm.requests[0]["messages"][0]["content"]
     assert isinstance(content, list)
     urls = [p["image_url"]["url"] for p in content if p["type"] == "image_url"]
@@ -264,3 +266,4 @@ def test_images_from_the_dataset_are_sent(tmp_path) -> None:
         assert tuple(px[0, 0, :2]) == (ep * 40, frame * 20)
     texts = " ".join(p.get("text", "") for p in content)
     assert "[IMAGES: c3]" in texts and "c3 image 3:" in texts
+    assert "## Task\nstack the blocks" in texts

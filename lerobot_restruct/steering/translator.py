@@ -590,12 +590,12 @@ class VLMTranslator:
             for s in skeleton.alphabet.symbols
         ]
         reps = [r for r in reps if r.rows]
-        root = self.dataset_root or skeleton.meta.get("dataset_root")
+        root, repo_id = self._dataset(skeleton)
         frames = skeleton.alphabet.feature_frames
         if root and frames is not None and Path(root).exists():
             wanted = [frames[i] for r in reps for i in r.rows]
             try:
-                images = load_frame_images(root, wanted, repo_id=skeleton.meta.get("dataset_repo_id"))
+                images = load_frame_images(root, wanted, repo_id=repo_id)
             except Exception as e:  # noqa: BLE001 - images are an optional enrichment; fall back to text
                 logger.warning("could not load representative images from %s (%s); prompts are text-only", root, e)
                 images = None
@@ -634,8 +634,27 @@ class VLMTranslator:
             return {"role": "user", "content": "\n".join(p["text"] for p in parts)}
         return {"role": "user", "content": parts}
 
+    def _dataset(self, skeleton: Skeleton) -> tuple[str | None, str | None]:
+        """The dataset folder and repo id: as given, else the skeleton's provenance (``meta["dataset"]``)."""
+        prov = skeleton.meta.get("dataset")
+        prov = prov if isinstance(prov, dict) else {}
+        root = self.dataset_root or prov.get("root") or skeleton.meta.get("dataset_root")
+        return (None if root is None else str(root)), prov.get("repo_id")
+
     def _task(self, skeleton: Skeleton) -> str:
-        return self.task or str(skeleton.meta.get("task") or "a robot manipulation task learned from demonstrations")
+        """The task description: as given, else the skeleton's ``meta["task"]``, else the dataset's tasks."""
+        if self.task or skeleton.meta.get("task"):
+            return str(self.task or skeleton.meta["task"])
+        root, repo_id = self._dataset(skeleton)
+        if root and Path(root).exists():
+            try:
+                from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+                tasks = LeRobotDatasetMetadata(repo_id or f"local/{Path(root).name}", root=root).tasks
+                return "; ".join(str(t) for t in tasks.index)
+            except Exception as e:  # noqa: BLE001 - the description is optional context for the prompt
+                logger.warning("could not read the task description from %s (%s)", root, e)
+        return "a robot manipulation task learned from demonstrations"
 
     def refinement_messages(self, skeleton: Skeleton, preference: str, reps: list[Representatives]) -> list[dict]:
         """Query 1's chat messages."""
