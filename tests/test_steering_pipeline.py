@@ -45,7 +45,7 @@ def test_label_preference_keeps_only_satisfying_demos() -> None:
     assert sorted(r.replay_result.accepted) == list(RED) and len(r.replay_result.rejected) == 3
     assert _episodes_in_actions(r.skeleton) == set(RED)  # re-grounded action lists
     assert r.replay_result.pruned_edges  # the blue branch of the product is gone
-    assert r.dfa.alphabet == tuple(r.skeleton.pmm.alphabet)
+    assert set(r.dfa.alphabet) >= set(r.skeleton.pmm.alphabet)
     record = r.skeleton.meta["steering"][-1]
     assert record["preference"] == "F(red_on_green)" and record["syntax"] == "labels"
     assert {"parse", "ground", "dfa", "product+replay", "total"} <= set(r.timings)

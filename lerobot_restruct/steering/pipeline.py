@@ -231,7 +231,8 @@ def steer_skeleton(
             formula, base, grounding = ground_labels(formula, skeleton, threshold=threshold)
             timings["ground"] = 1e3 * (time.perf_counter() - t1)
     t1 = time.perf_counter()
-    letters = list(base.pmm.alphabet)
+    # Every symbol of the alphabet (a formula may name a cluster without a PMM edge) and of the PMM.
+    letters = list(base.alphabet.symbols) + [s for s in base.pmm.alphabet if s not in set(base.alphabet.symbols)]
     try:
         dfa = compile_dfa(formula, letters, backend=backend)
     except (LTLfParseError, UnknownPropositionError) as e:
