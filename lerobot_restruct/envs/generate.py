@@ -20,11 +20,12 @@ identical (episode ``i`` uses seeds derived from ``(seed, i)``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -111,6 +112,36 @@ def mode_schedule(
     return schedule
 
 
+@contextlib.contextmanager
+def _fast_episode_writes() -> Iterator[None]:
+    """Skip LeRobot's per-row image embedding for episodes that have no image columns.
+
+    LeRobot 0.6.1's ``DatasetWriter`` runs ``embed_images`` (a row-by-row ``datasets.map``) on every
+    saved episode, even when no feature needs embedding; that is ~0.3 s an episode, most of the time
+    of a state-only generation. ``embed_table_storage`` only changes image/audio/video columns, so
+    returning the episode unchanged when it has none writes the same parquet. Restored on exit; a
+    LeRobot without this function is left alone.
+    """
+    import lerobot.datasets.dataset_writer as writer
+    from datasets.features.features import require_storage_embed
+
+    original = getattr(writer, "embed_images", None)
+    if original is None:
+        yield
+        return
+
+    def embed_images(dataset: Any) -> Any:
+        if not any(require_storage_embed(f) for f in dataset.features.values()):
+            return dataset
+        return original(dataset)
+
+    writer.embed_images = embed_images
+    try:
+        yield
+    finally:
+        writer.embed_images = original
+
+
 def rollout_expert(spec: TaskSpec, env: Any, mode: str, seed: int, noise: float) -> dict[str, Any]:
     """One expert episode: per-step observations, actions and labels, and whether it succeeded.
 
@@ -192,7 +223,9 @@ def generate_dataset(
     root.parent.mkdir(parents=True, exist_ok=True)
     env = make_env(task, pixels=pixels, image_size=image_size)
     failures = 0
+    patches = contextlib.ExitStack()
     try:
+        patches.enter_context(_fast_episode_writes())
         ds = LeRobotDataset.create(
             repo_id=repo_id,
             fps=spec.fps,
@@ -235,13 +268,15 @@ def generate_dataset(
             bar.update(1)
         bar.close()
         ds.finalize()
-        env.close()
         if root.exists():  # an empty folder: replace it
             root.rmdir()
         os.replace(tmp, root)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    finally:
+        patches.close()
+        env.close()
     if progress and failures:
         print(f"generate {task}: {failures} failed expert attempt(s) were replaced", file=sys.stderr)
     return root
