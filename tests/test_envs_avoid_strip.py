@@ -10,7 +10,7 @@ from lerobot_restruct.envs import get_task, make_env
 from lerobot_restruct.envs.avoid_strip import GOAL, HALF, STRIP_HALF, achieved_mode, rect_distance
 from lerobot_restruct.envs.preferences import satisfies
 
-EPISODES_PER_MODE = 6  # 100 per mode in benchmarks/tasks37_bench.py
+EPISODES_PER_MODE = 10  # 100 per mode in benchmarks/tasks37_bench.py
 
 
 @pytest.mark.parametrize("mode", ["near", "far"])

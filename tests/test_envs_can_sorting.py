@@ -20,15 +20,20 @@ from lerobot_restruct.envs.can_sorting import (
 )
 from lerobot_restruct.envs.preferences import satisfies
 
+EPISODES_PER_MODE = 2  # 100 per mode in benchmarks/tasks37_bench.py
+
 
 @pytest.mark.parametrize("mode", MODES)
 def test_expert_sorts_in_its_order(mode: str) -> None:
     spec = get_task("can_sorting")
-    r = rollout("can_sorting", mode, seed=MODES.index(mode))
-    assert r["success"], f"expert failed in mode {mode} after {r['steps']} steps"
-    assert achieved_mode(r["trace"]) == mode
-    assert satisfies(spec.preferences["phi2"].formula, r["trace"]) == (mode == "blue_green_red")
-    assert not satisfies(spec.preferences["phi1"].formula, r["trace"])
+    env = make_env("can_sorting")
+    for i in range(EPISODES_PER_MODE):
+        seed = 10 * MODES.index(mode) + i
+        r = rollout("can_sorting", mode, seed=seed, env=env)
+        assert r["success"], f"expert failed in mode {mode}, seed {seed}, after {r['steps']} steps"
+        assert achieved_mode(r["trace"]) == mode
+        assert satisfies(spec.preferences["phi2"].formula, r["trace"]) == (mode == "blue_green_red")
+        assert not satisfies(spec.preferences["phi1"].formula, r["trace"])
 
 
 def test_swapped_mapping_of_phi1_is_feasible() -> None:

@@ -9,7 +9,7 @@ from lerobot_restruct.envs import get_task, make_env
 from lerobot_restruct.envs.cone_cover import BLOCKS, KNOB_HALF, KNOB_Z, SOURCE, achieved_mode
 from lerobot_restruct.envs.preferences import satisfies
 
-EPISODES_PER_MODE = 4  # 100 per mode in benchmarks/tasks37_bench.py
+EPISODES_PER_MODE = 8  # 100 per mode in benchmarks/tasks37_bench.py
 
 
 @pytest.mark.parametrize("mode", ["blue_first", "green_first"])

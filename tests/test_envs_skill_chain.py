@@ -18,7 +18,7 @@ from lerobot_restruct.envs.skill_chain import (
     ordered_formula,
 )
 
-EPISODES_PER_MODE = 4  # 100 per mode in benchmarks/tasks37_bench.py
+EPISODES_PER_MODE = 8  # 100 per mode in benchmarks/tasks37_bench.py
 
 
 @pytest.mark.parametrize("mode", ["subset", "all"])
