@@ -10,8 +10,9 @@ counts an episode as a success only if the demonstration did what its mode asks:
 * the realised mode equals the requested one (the order of the targets / cans / covered blocks, or
   whether the object passed near the strip).
 
-Prints one table (successes, rate, mean / max episode length, env steps/s with the expert in the loop,
-on one core).
+Prints one table (successes, rate, mean / max episode length, env steps per CPU-second and per
+wall-second with the expert in the loop, one single-threaded process: on a shared machine the CPU-second
+figure is what one core gives).
 """
 
 from __future__ import annotations
@@ -53,14 +54,14 @@ def run_mode(task: str, mode: str, episodes: int, noise: float) -> dict[str, Any
     """Expert success of one mode over seeds 0..episodes-1."""
     spec = get_task(task)
     env = make_env(task)
-    ok, lengths, steps_total, t_total = 0, [], 0, 0.0
+    ok, lengths, steps_total, t_total, cpu_total = 0, [], 0, 0.0, 0.0
     for seed in tqdm(range(episodes), desc=f"{task}/{mode}", leave=False):
         obs, info = env.reset(seed=seed)
         expert = make_expert(spec, env, mode, seed, noise)
         judge = getattr(expert, "demo_outcome", None)
         trace = [info["labels"]]
         success, steps = False, 0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(env._max_episode_steps):
             obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
             steps += 1
@@ -75,6 +76,7 @@ def run_mode(task: str, mode: str, episodes: int, noise: float) -> dict[str, Any
             if terminated or truncated:
                 break
         t_total += time.perf_counter() - t0
+        cpu_total += time.process_time() - c0
         steps_total += steps
         ok += int(success and realised_mode_ok(task, mode, env, trace))
         lengths.append(steps)
@@ -86,6 +88,7 @@ def run_mode(task: str, mode: str, episodes: int, noise: float) -> dict[str, Any
         "mean_len": float(np.mean(lengths)),
         "max_len": int(np.max(lengths)),
         "steps_per_s": steps_total / t_total,
+        "steps_per_cpu_s": steps_total / cpu_total,
     }
 
 
@@ -103,12 +106,12 @@ def main() -> None:
             print(f"  {task}/{mode}: {r['ok']}/{r['n']}", flush=True)
     print(f"\nexpert success per mode, noise {args.noise}, seeds 0..{args.episodes - 1}, one core")
     head = f"| {'task':<12} | {'mode':<15} | {'success':>9} | {'rate':>6} | {'mean len':>8} | {'max len':>7} |"
-    print(head + " steps/s |")
-    print(f"|{'-' * 14}|{'-' * 17}|{'-' * 11}|{'-' * 8}|{'-' * 10}|{'-' * 9}|---------|")
+    print(head + " steps/CPU-s | steps/wall-s |")
+    print(f"|{'-' * 14}|{'-' * 17}|{'-' * 11}|{'-' * 8}|{'-' * 10}|{'-' * 9}|-------------|--------------|")
     for r in rows:
         print(
             f"| {r['task']:<12} | {r['mode']:<15} | {r['ok']:>4}/{r['n']:<4} | {r['ok'] / r['n']:>6.0%} | "
-            f"{r['mean_len']:>8.1f} | {r['max_len']:>7d} | {r['steps_per_s']:>7.0f} |"
+            f"{r['mean_len']:>8.1f} | {r['max_len']:>7d} | {r['steps_per_cpu_s']:>11.0f} | {r['steps_per_s']:>12.0f} |"
         )
 
 
