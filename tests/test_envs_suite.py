@@ -252,3 +252,22 @@ def test_all_registered_tasks_have_consistent_specs() -> None:
         assert spec.name == name and spec.gym_id in gym.registry
         assert len(spec.modes) >= 2 and "phi1" in spec.preferences
         assert set(spec.labels) and len(set(spec.labels)) == len(spec.labels)
+
+
+def test_env_config_pixels_features_and_bad_obs_type() -> None:
+    from lerobot.envs.configs import EnvConfig
+    from lerobot.envs.utils import env_to_policy_features
+
+    cls = EnvConfig.get_choice_class("peg_insert")
+    feats = env_to_policy_features(cls(obs_type="pixels_state", observation_height=32, observation_width=40))
+    assert feats["observation.image"].shape == (3, 32, 40)
+    assert feats["observation.state"].shape == (9,) and feats["action"].shape == (5,)
+    with pytest.raises(ValueError, match="obs_type must be one of"):
+        cls(obs_type="rgb")
+
+
+def test_episode_length_truncates() -> None:
+    env = make_env("stack_cube", max_episode_steps=3)
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(4, dtype=np.float32))[3] for _ in range(3)]
+    assert flags == [False, False, True]
