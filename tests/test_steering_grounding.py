@@ -139,3 +139,29 @@ def test_substitute_atoms_walks_the_whole_tree() -> None:
     g = substitute_atoms(f, {"a": Or(Atom("c1"), Atom("c2"))})
     assert g == parse("G((c1 | c2) -> X(b U !(c1 | c2)))")
     assert substitute_atoms(f, {}) is f
+
+
+def test_a_never_observed_label_that_is_only_forbidden_grounds_to_false() -> None:
+    f, out, report = ground_labels("F red_on_green & G !yellow_on_green", make_skeleton())
+    assert f == parse("F c3_1 & G !false")
+    assert report.labels["yellow_on_green"].clusters == [] and report.disagreeing == []
+    assert any("yellow_on_green" in n and "false" in n for n in report.notes)
+    # Required (or both forbidden and required, as under <->), it cannot be grounded.
+    for text in ("F yellow_on_green", "G(yellow_on_green <-> red_on_green)", "!yellow_on_green -> F red_on_green"):
+        with pytest.raises(GroundingError, match="yellow_on_green"):
+            ground_labels(text, make_skeleton())
+
+
+def test_fast_evaluator_agrees_with_the_reference_semantics() -> None:
+    import random
+
+    from lerobot_restruct.logic.sampling import random_formula
+    from lerobot_restruct.steering.grounding import evaluate_trace
+
+    rng = random.Random(0)
+    props = ["a", "b", "c"]
+    for _ in range(400):
+        f = random_formula(rng, props, max_depth=5)
+        for n in (0, 1, 2, 5, 9):
+            trace = [{p for p in props if rng.random() < 0.4} for _ in range(n)]
+            assert evaluate_trace(f, trace) == evaluate(f, trace), (f, trace)

@@ -60,7 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="surface syntax of a formula (standard: F G X U ! & |; vlm: F_ G_ not_ _U_ _and_)")
     p.add_argument("--replay", default="strict", choices=["strict", "compositional", "none"],
                    help="replay mode; 'none' keeps the base action lists (the paper's w/o Replay ablation)")
-    p.add_argument("--backend", default="auto", choices=["auto", "spot", "builtin"], help="DFA compiler")
+    p.add_argument("--backend", default="builtin", choices=["auto", "spot", "builtin"],
+                   help="DFA compiler (builtin: the one-hot progression compiler; auto: Spot when installed)")
     p.add_argument("--threshold", type=float, default=0.5, help="label grounding majority threshold in (0, 1]")
     p.add_argument("--vlm.base_url", dest="vlm_base_url", default=None, help="OpenAI-compatible endpoint")
     p.add_argument("--vlm.model", dest="vlm_model", default=None, help="VLM model name")

@@ -11,7 +11,10 @@ formula is checked against the label formula on the representative trajectories,
 ground-truth labels are stored: while some trajectory gets a different verdict, the
 (cluster, label) pair with the most disagreeing steps on those trajectories is split too
 (at most ``max_refinements`` times), so replay keeps exactly the demos that satisfy the
-preference on their labels wherever the stored labels allow it.
+preference on their labels wherever the stored labels allow it. A label that holds on no
+demonstrated frame cannot be grounded (``GroundingError``) unless the preference only
+forbids it (every occurrence under a negation): then it grounds to ``false``, which is
+exact on every demonstrated frame.
 
 Semantics (the approximation the paper makes, written out): on the task-label trace a
 label ``p`` holds at step ``t`` iff ``p`` is in the frame's label set, and several labels
@@ -36,7 +39,27 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from lerobot_restruct.logic import Atom, Formula, Or, atoms, evaluate, parse
+from lerobot_restruct.logic import (
+    Always,
+    And,
+    Atom,
+    Bottom,
+    Eventually,
+    Formula,
+    Iff,
+    Implies,
+    Next,
+    Not,
+    Or,
+    Release,
+    Top,
+    Until,
+    WeakNext,
+    WeakUntil,
+    atoms,
+    empty_trace_value,
+    parse,
+)
 from lerobot_restruct.skeleton import Skeleton, SkeletonError, refine_cluster
 
 from .errors import GroundingError, SteeringError
@@ -85,7 +108,8 @@ class GroundingReport:
             fr = ", ".join(f"{c} {100 * g.fractions.get(c, 0.0):.0f}%" for c in g.clusters)
             pr = "" if g.precision is None else f"; precision {g.precision:.2f}, recall {g.recall:.2f}"
             split = f" (split {', '.join(g.refined)} by the label)" if g.refined else ""
-            out.append(f"{g.label} -> {' | '.join(g.clusters)}{split} [{fr}{pr}]")
+            target = " | ".join(g.clusters) if g.clusters else "false (never observed)"
+            out.append(f"{g.label} -> {target}{split} [{fr}{pr}]")
         if self.checked:
             agree = self.checked - len(self.disagreeing)
             out.append(f"grounded formula agrees with the label formula on {agree}/{self.checked} representative "
@@ -203,6 +227,36 @@ def disjunction(symbols: Iterable[str]) -> Formula:
     return functools.reduce(lambda acc, name: Or(acc, Atom(name)), names[1:], Atom(names[0]))
 
 
+def atom_polarities(f: Formula, sign: int = 1) -> dict[str, set[int]]:
+    """For each atom, the polarities (+1, -1) of its occurrences: -1 under an odd number of negations.
+
+    ``a -> b`` negates ``a``; both sides of ``<->`` occur with both signs; the temporal operators
+    (``X WX F G U R W``) are monotone in their operands, so they keep the sign.
+    """
+    out: dict[str, set[int]] = {}
+
+    def walk(g: Formula, s: int) -> None:
+        if isinstance(g, Atom):
+            out.setdefault(g.name, set()).add(s)
+        elif isinstance(g, Not):
+            walk(g.operand, -s)
+        elif isinstance(g, Implies):
+            walk(g.left, -s)
+            walk(g.right, s)
+        elif isinstance(g, Iff):
+            for side in (g.left, g.right):
+                walk(side, s)
+                walk(side, -s)
+        elif isinstance(g, Next | WeakNext | Eventually | Always):
+            walk(g.operand, s)
+        elif isinstance(g, And | Or | Until | Release | WeakUntil):
+            walk(g.left, s)
+            walk(g.right, s)
+
+    walk(f, sign)
+    return out
+
+
 # ---------------------------------------------------------------------------------------
 # Grounding
 # ---------------------------------------------------------------------------------------
@@ -239,6 +293,8 @@ def ground_labels(
     groundable = [lab for lab in labels_known if any(r.get(lab, 0.0) > 0 for r in base_fractions.values())]
     report = GroundingReport(threshold=threshold)
     refined_sk = skeleton
+    polarity = atom_polarities(formula)
+    never: set[str] = set()
 
     def split(sk: Skeleton, target: str, label: str) -> Skeleton:
         try:
@@ -258,6 +314,15 @@ def ground_labels(
         if any(row.get(label, 0.0) >= threshold for row in fractions.values()):
             continue
         carriers = {s: row[label] for s, row in fractions.items() if row.get(label, 0.0) > 0}
+        if not carriers and polarity.get(label) == {-1}:
+            # Never observed, and the preference only forbids it: ``false`` is exact on every
+            # demonstration frame, and avoiding it is all the demonstrations can show.
+            never.add(label)
+            report.notes.append(
+                f"task label {label!r} holds on no demonstrated frame; the preference only forbids it, so it is "
+                "grounded to false (the demonstrations never do it; the policy cannot be steered further away)"
+            )
+            continue
         if not carriers:
             raise GroundingError(
                 f"task label {label!r} holds on no frame of any cluster, so no cluster can ground it; "
@@ -293,8 +358,9 @@ def ground_labels(
     # cluster whose steps disagree most with a label (misses and false positives alike).
     tried: set[tuple[str, str]] = set()
     while True:
-        groundings = _groundings(refined_sk, wanted, threshold, groundable, cnt)
-        grounded = substitute_atoms(formula, {lab: disjunction(cl) for lab, cl in groundings.items()})
+        groundings = _groundings(refined_sk, wanted, threshold, groundable, cnt, never)
+        mapping = {lab: disjunction(cl) if cl else Bottom() for lab, cl in groundings.items()}
+        grounded = substitute_atoms(formula, mapping)
         bad, mismatch = _disagreements(formula, grounded, refined_sk, groundings)
         counts = cnt(refined_sk)
         if not bad or counts is None or len(tried) >= max_refinements:
@@ -323,7 +389,7 @@ def ground_labels(
         g = report.labels.setdefault(label, LabelGrounding(label, [], {}))
         g.clusters = clusters
         g.fractions = {s: fractions[s][label] for s in clusters}
-        if counts is not None:
+        if counts is not None and clusters:
             size, count = counts
             inside = sum(count[s].get(label, 0) for s in clusters)
             total = sum(c.get(label, 0) for c in count.values())
@@ -336,17 +402,82 @@ def ground_labels(
 
 
 def _groundings(
-    sk: Skeleton, wanted: list[str], threshold: float, groundable: list[str], cnt: _Counts
+    sk: Skeleton, wanted: list[str], threshold: float, groundable: list[str], cnt: _Counts, never: set[str]
 ) -> dict[str, list[str]]:
-    """Each label's clusters: those on at least ``threshold`` of whose frames it holds."""
+    """Each label's clusters: those on at least ``threshold`` of whose frames it holds (none: ``false``)."""
     fractions = label_fractions(sk, cnt(sk))
-    out = {}
+    out: dict[str, list[str]] = {}
     for label in wanted:
+        if label in never:
+            out[label] = []
+            continue
         clusters = [s for s in sk.alphabet.symbols if fractions.get(s, {}).get(label, 0.0) >= threshold]
         if not clusters:  # cannot happen after the splits; kept as a guard with a clear message
             raise GroundingError(f"task label {label!r} could not be grounded", label=label, groundable=groundable)
         out[label] = clusters
     return out
+
+
+def evaluate_trace(f: Formula, trace: list[set[str]]) -> bool:
+    """Whether the finite trace satisfies ``f``: LTLf semantics in one backward pass, O(len(trace) * |f|).
+
+    Same semantics as ``logic.evaluate`` (tested against it), which is the definition-by-definition
+    reference and quadratic in the trace length on ``U``/``R``/``W``; grounding evaluates every
+    representative trajectory (hundreds of steps) several times, so it needs the linear recurrences:
+    ``F[i] = f[i] | F[i+1]``, ``G[i] = f[i] & G[i+1]``, ``U[i] = b[i] | (a[i] & U[i+1])``,
+    ``R[i] = b[i] & (a[i] | R[i+1])``, ``W[i] = b[i] | (a[i] & W[i+1])`` with ``F, U`` false and
+    ``G, R, W`` true past the end; ``X`` is strong, ``WX`` weak.
+    """
+    n = len(trace)
+    if n == 0:
+        return empty_trace_value(f)
+    memo: dict[int, list[bool]] = {}
+
+    def val(g: Formula) -> list[bool]:
+        hit = memo.get(id(g))
+        if hit is not None:
+            return hit
+        if isinstance(g, Atom):
+            v = [g.name in letters for letters in trace]
+        elif isinstance(g, Top):
+            v = [True] * n
+        elif isinstance(g, Bottom):
+            v = [False] * n
+        elif isinstance(g, Not):
+            v = [not x for x in val(g.operand)]
+        elif isinstance(g, Next | WeakNext):
+            a = val(g.operand)
+            v = a[1:] + [isinstance(g, WeakNext)]
+        elif isinstance(g, Eventually | Always):
+            a = val(g.operand)
+            v = [False] * n
+            acc = isinstance(g, Always)
+            for i in range(n - 1, -1, -1):
+                acc = (a[i] and acc) if isinstance(g, Always) else (a[i] or acc)
+                v[i] = acc
+        elif isinstance(g, And | Or | Implies | Iff):
+            a, b = val(g.left), val(g.right)
+            if isinstance(g, And):
+                v = [x and y for x, y in zip(a, b, strict=True)]
+            elif isinstance(g, Or):
+                v = [x or y for x, y in zip(a, b, strict=True)]
+            elif isinstance(g, Implies):
+                v = [(not x) or y for x, y in zip(a, b, strict=True)]
+            else:
+                v = [x == y for x, y in zip(a, b, strict=True)]
+        elif isinstance(g, Until | Release | WeakUntil):
+            a, b = val(g.left), val(g.right)
+            v = [False] * n
+            acc = not isinstance(g, Until)
+            for i in range(n - 1, -1, -1):
+                acc = (b[i] and (a[i] or acc)) if isinstance(g, Release) else (b[i] or (a[i] and acc))
+                v[i] = acc
+        else:
+            raise TypeError(f"not an LTLf formula node: {g!r}")
+        memo[id(g)] = v
+        return v
+
+    return val(f)[0]
 
 
 def _disagreements(
@@ -360,7 +491,7 @@ def _disagreements(
         if tr.labels is None:
             continue
         label_trace = [set(x) for x in tr.labels]
-        if evaluate(label_formula, label_trace) == evaluate(cluster_formula, [{s} for s in tr.symbols]):
+        if evaluate_trace(label_formula, label_trace) == evaluate_trace(cluster_formula, [{s} for s in tr.symbols]):
             continue
         bad.append(tr.episode)
         for sym, labs in zip(tr.symbols, label_trace, strict=True):

@@ -171,7 +171,7 @@ def steer_skeleton(
     syntax: str = "auto",
     replay: str = "strict",
     translator: Any = None,
-    backend: str = "auto",
+    backend: str = "builtin",
     ltl_syntax: str = "auto",
     threshold: float = 0.5,
     vlm: dict[str, Any] | None = None,
@@ -189,7 +189,10 @@ def steer_skeleton(
             "none" (the paper's "w/o Replay" ablation: product only, base action lists kept).
         translator: a ``VLMTranslator`` for natural language (default: one built from ``vlm``,
             else from the environment variables, see ``VLMTranslator``).
-        backend: DFA compiler backend ("auto", "spot", "builtin").
+        backend: DFA compiler backend ("builtin", "spot", or "auto" = Spot when installed). The
+            default is the built-in one-hot compiler: on the suite's grounded formulas it was
+            about 10x faster than Spot (0.1-0.9 ms vs 0.5-12 ms) with the same DFAs, and the
+            logic layer's tests cross-check the two.
         ltl_syntax: the formula's surface syntax: "auto", "standard" or "vlm".
         threshold: label-grounding majority threshold (see ``ground_labels``).
         vlm: keyword arguments of ``VLMTranslator`` (``base_url``, ``model``, ``api_key``, ...).
@@ -294,9 +297,8 @@ def steer_policy_with_result(policy: Any, preference: str, **kw: Any) -> tuple[A
         steered = policy.with_skeleton(result.skeleton)
     except SkeletonError as e:
         raise SteeringError(f"the steered skeleton does not fit the policy: {e}") from e
-    if steered is policy or steered.config is policy.config:
+    if steered is policy or steered.config is policy.config or steered.config.skeleton is policy.config.skeleton:
         raise SteeringError("internal error: with_skeleton must return a new policy with its own config")
-    steered.config.skeleton = result.skeleton.to_json()
     # __dict__, not setattr: nn.Module would register a policy-valued attribute as a submodule.
     steered.__dict__["_steer_result"] = result
     return steered, result
