@@ -65,23 +65,6 @@ def _unit(h: np.ndarray, center: np.ndarray | None) -> np.ndarray:
     return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-8)
 
 
-class _UnionFind:
-    def __init__(self, n: int) -> None:
-        self.parent = list(range(n))
-
-    def find(self, a: int) -> int:
-        while self.parent[a] != a:
-            self.parent[a] = self.parent[self.parent[a]]
-            a = self.parent[a]
-        return a
-
-    def union(self, a: int, b: int) -> None:
-        ra, rb = self.find(a), self.find(b)
-        if ra != rb:
-            # The smaller index stays the root, so the initial state 0 keeps its number.
-            self.parent[max(ra, rb)] = min(ra, rb)
-
-
 def extract_machine(
     symbols: Sequence[np.ndarray],
     actions: Sequence[np.ndarray],
@@ -206,32 +189,36 @@ def extract_machine(
     rep_arr = np.stack(reps)
     states = {e: assign(e) for e in build}
 
-    # Merge into self-looping phases: the states after each step of a run of one symbol are
-    # one phase; the initial state absorbs each demo's first run when configured.
-    uf = _UnionFind(n_reps)
+    # Merge into self-looping phases: every step of a run of one symbol stays in the state the
+    # run's first step entered (the run's other hidden states are relabelled to it, so the phase
+    # self-loops); the initial state absorbs each demo's first run when configured. Relabelling
+    # rather than union-ing the run's states keeps two phases apart when their runs merely pass
+    # through a look-alike hidden state (e.g. a noise frame in either branch of a task).
+    phase_paths: dict[int, np.ndarray] = {}
+    members: dict[int, set[int]] = {0: {0}}
     for e in build:
         sym, st = symbols[e], states[e]
+        path = np.zeros(len(sym) + 1, dtype=np.int64)
         t = 0
         while t < len(sym):
             end = t
             while end + 1 < len(sym) and sym[end + 1] == sym[t]:
                 end += 1
-            first = 0 if (t == 0 and config.merge_initial_run) else int(st[t + 1])
-            for k in range(t + 1, end + 2):
-                uf.union(first, int(st[k]))
+            entry = 0 if (t == 0 and config.merge_initial_run) else int(st[t + 1])
+            path[t + 1 : end + 2] = entry
+            members.setdefault(entry, set()).update(int(x) for x in st[t + 1 : end + 2])
             t = end + 1
-    roots = sorted({uf.find(i) for i in range(n_reps)})
-    block_of = {r: i for i, r in enumerate(roots)}
-    rep_block = np.asarray([block_of[uf.find(i)] for i in range(n_reps)])
+        phase_paths[e] = path
+    member_arr = {b: rep_arr[sorted(m)] for b, m in members.items()}
 
     edges: dict[tuple[int, int], set[int]] = {}
     for e in build:
-        blocks = rep_block[states[e]]
+        blocks = phase_paths[e]
         for t, s in enumerate(symbols[e]):
             edges.setdefault((int(blocks[t]), int(s)), set()).add(int(blocks[t + 1]))
 
     def block_score(u: np.ndarray, b: int) -> float:
-        return float(np.max(rep_arr[rep_block == b] @ u))
+        return float(np.max(member_arr[b] @ u))
 
     def replay(edge_map: dict[tuple[int, int], set[int]]) -> tuple[dict[tuple[int, int, int], int], list, int]:
         counts: dict[tuple[int, int, int], int] = {}
@@ -280,7 +267,7 @@ def extract_machine(
     renum = {b: k for k, b in enumerate(order)}
     counts = {(renum[q], s, renum[nq]): c for (q, s, nq), c in counts.items()}
     paths = [np.asarray([renum[int(q)] for q in p], dtype=np.int64) for p in paths]
-    block_reps = [rep_arr[rep_block == b].astype(np.float32) for b in order]
+    block_reps = [member_arr[b].astype(np.float32) for b in order]
     return ExtractedMachine(
         n_states=len(order),
         counts=counts,
@@ -292,5 +279,5 @@ def extract_machine(
         converged=converged,
         block_reps=block_reps,
         rep_paths=[states[e] for e in build],
-        rep_block=[renum.get(int(b), -1) for b in rep_block],
+        rep_block=[renum.get(j, -1) for j in range(n_reps)],
     )
