@@ -595,7 +595,9 @@ class RestructPolicy(PreTrainedPolicy):
                 f"the new skeleton has features of {skeleton.alphabet.dim} dims and actions of "
                 f"{skeleton.action_dim}; this policy needs {self.feature_dim} and {self.action_dim}"
             )
-        config = copy.deepcopy(self.config)
+        # The old skeleton JSON is replaced below: leave it out of the deep copy (memo maps it to None),
+        # which is most of the time of a copy (steering latency).
+        config = copy.deepcopy(self.config, {id(self.config.skeleton): None})
         config.skeleton = skeleton.to_json()
         config.skeleton_path = None
         new = type(self)(config)
