@@ -46,6 +46,10 @@ class Alphabet:
 
     def __post_init__(self) -> None:
         self._cache: dict[frozenset[str] | None, tuple[np.ndarray, np.ndarray]] = {}
+        # Per allowed set: (features, symbol indices, squared norms); ``assign`` ranks by
+        # ||f||^2 - 2 f.z (one BLAS mat-vec, no (N, D) temporary) to stay well under 0.2 ms per step.
+        self._norms: dict[frozenset[str] | None, np.ndarray] = {}
+        self._by_allowed: dict[object, frozenset[str] | None] = {}
         self._feats: np.ndarray | None = None
 
     @property
@@ -113,9 +117,23 @@ class Alphabet:
         Only stored features whose symbol is in ``allowed`` (the symbols valid in the
         current PMM state) are considered, as in ENAP.
         """
-        feats, idx = self._reference(None if allowed is None else frozenset(allowed))
-        d = feats - np.asarray(z, dtype=np.float32).reshape(1, -1)
-        return self.symbols[int(idx[int(np.einsum("ij,ij->i", d, d).argmin())])]
+        if allowed is None:
+            key = None
+        elif isinstance(allowed, frozenset):
+            key = allowed
+        else:
+            # Callers pass the same list of valid symbols for a state again and again: memoise its
+            # frozenset by the list's contents so the per-step cost stays a dict lookup.
+            t = tuple(allowed)
+            key = self._by_allowed.get(t)
+            if key is None:
+                key = self._by_allowed[t] = frozenset(t)
+        feats, idx = self._reference(key)
+        norms = self._norms.get(key)
+        if norms is None:
+            norms = self._norms[key] = np.einsum("ij,ij->i", feats, feats)
+        scores = norms - 2.0 * (feats @ np.asarray(z, dtype=np.float32).reshape(-1))
+        return self.symbols[int(idx[int(scores.argmin())])]
 
     def assign_many(self, z: np.ndarray, allowed: Iterable[str] | None = None) -> list[str]:
         """``assign`` for each row of ``z`` (same restriction for all rows)."""
