@@ -85,14 +85,16 @@ def make_policy(sk: Skeleton, spec: Any) -> Any:
     return p
 
 
-def timed(fn: Any, repeat: int) -> tuple[list[float], Any]:
+def timed(fn: Any, repeat: int) -> tuple[list[float], list[float], Any]:
+    """Wall-clock and process CPU milliseconds of ``repeat`` calls (after one warm-up call)."""
     out = fn()  # warm-up (imports, caches)
-    times = []
+    wall, cpu = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
-        times.append(1e3 * (time.perf_counter() - t0))
-    return times, out
+        wall.append(1e3 * (time.perf_counter() - t0))
+        cpu.append(1e3 * (time.process_time() - c0))
+    return wall, cpu, out
 
 
 def p90(xs: list[float]) -> float:
@@ -122,36 +124,41 @@ def main(argv: list[str] | None = None) -> int:
             jobs.append((task, suite_skeleton(task, args.episodes, Path(args.cache)), get_task(task)))
 
     print("| task | skeleton Q/E/symbols/trajs | pref | replay | DFA states | product states | accepted/rejected | "
-          "median ms | p90 ms | of which DFA ms |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "median ms | p90 ms | median CPU ms | of which DFA ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     medians: list[float] = []
+    policy_medians: list[float] = []
     for task, sk, spec in jobs:
         size = f"{len(sk.pmm.states)}/{len(sk.pmm.edges)}/{len(sk.alphabet.symbols)}/{len(sk.trajectories)}"
         policy = None if args.no_policy else make_policy(sk, spec)
         for pname, formula in [(p.name, p.formula) for p in spec.preferences.values()]:
             for mode in MODES:
                 try:
-                    times, r = timed(lambda f=formula, m=mode, s=sk: steer_skeleton(s, f, replay=m), args.repeat)
+                    times, cpu, r = timed(lambda f=formula, m=mode, s=sk: steer_skeleton(s, f, replay=m), args.repeat)
                 except SteeringError as e:
-                    print(f"| {task} | {size} | {pname} | {mode} | - | - | - | error: {str(e).splitlines()[0][:60]} "
-                          f"| | |")
+                    print(f"| {task} | {size} | {pname} | {mode} | - | - | - | {type(e).__name__}: "
+                          f"{str(e).splitlines()[0][:70]} | | | |")
                     continue
                 rr = r.replay_result
                 dfa_ms = r.timings["dfa"]
                 med = statistics.median(times)
                 medians.append(med)
                 print(f"| {task} | {size} | {pname} | {mode} | {r.dfa.num_states} | {rr.product_states} | "
-                      f"{len(rr.accepted)}/{len(rr.rejected)} | {med:.1f} | {p90(times):.1f} | {dfa_ms:.1f} |")
+                      f"{len(rr.accepted)}/{len(rr.rejected)} | {med:.1f} | {p90(times):.1f} | "
+                      f"{statistics.median(cpu):.1f} | {dfa_ms:.1f} |")
             if policy is not None:
                 try:
-                    times, _ = timed(lambda f=formula, p=policy: p.steer(f), args.repeat)
+                    times, cpu, _ = timed(lambda f=formula, p=policy: p.steer(f), args.repeat)
                 except SteeringError:
                     continue
                 med = statistics.median(times)
-                print(f"| {task} | {size} | {pname} | policy.steer (strict) | | | | {med:.1f} | {p90(times):.1f} | |")
-    if medians:
-        print(f"\nsteer_skeleton: median over all rows {statistics.median(medians):.1f} ms, "
-              f"worst row median {max(medians):.1f} ms ({len(medians)} rows)")
+                policy_medians.append(med)
+                print(f"| {task} | {size} | {pname} | policy.steer (strict) | | | | {med:.1f} | {p90(times):.1f} | "
+                      f"{statistics.median(cpu):.1f} | |")
+    for what, ms in (("steer_skeleton", medians), ("policy.steer", policy_medians)):
+        if ms:
+            print(f"\n{what}: median of the row medians {statistics.median(ms):.1f} ms, worst row median "
+                  f"{max(ms):.1f} ms ({len(ms)} rows)")
     return 0
 
 
