@@ -141,14 +141,15 @@ MICRO_EXTRACTION = (
 )
 SUITES: dict[str, Suite] = {
     "micro": Suite(
-        name="micro", tasks=("stack_cube",), preferences=("phi1", "phi2"), episodes=8, steps=3, batch_size=8,
-        eval_episodes=2, eval_seeds=(0,), ablation_tasks=("stack_cube",), pmm_trajs=(2, 4, 6),
-        data_fractions=(0.5, 0.75, 1.0), filtered_preferences=("phi1",), tube_task="stack_cube",
-        tube_rollouts=4, tube_noise=0.1, latency_calls=6, restruct_args=MICRO_EXTRACTION,
+        name="micro", tasks=("stack_cube", "skill_chain"), preferences=("phi1",), episodes=8, steps=3, batch_size=8,
+        eval_episodes=1, eval_seeds=(0,), ablation_tasks=("stack_cube",), pmm_trajs=(2, 6),
+        data_fractions=(0.5, 1.0), filtered_preferences=("phi1",), tube_task="skill_chain",
+        tube_rollouts=2, tube_noise=0.1, latency_calls=4, restruct_args=MICRO_EXTRACTION,
         act_args=ACT_SMALL + ("--policy.dim_model=32", "--policy.dim_feedforward=64", "--policy.n_heads=2"),
         diffusion_args=DIFFUSION_SMALL + ("--policy.down_dims=[16,32]", "--policy.horizon=8",
-                                          "--policy.n_action_steps=4", "--policy.drop_n_last_frames=3"),
-        eval_batch=2,
+                                          "--policy.n_action_steps=4", "--policy.drop_n_last_frames=3",
+                                          "--policy.num_inference_steps=2"),
+        eval_batch=1,
     ),
     "small": Suite(
         name="small", tasks=("stack_cube", "peg_insert", "seq_push", "skill_chain"), preferences=("phi1", "phi2"),
@@ -213,6 +214,21 @@ def _tool(name: str) -> str:
 
 def _pct(x: float | None) -> str:
     return "fail" if x is None else f"{100 * x:.1f}"
+
+
+def _cell(r: dict[str, Any] | None, key: str, missing: str = "fail") -> str:
+    """A table cell: ``r[key]`` in %, "n/s" for a preference that could not be steered, a dagger for a cell
+    whose policy was steered with compositional replay after strict replay rejected every trajectory."""
+    if r is None:
+        return missing
+    if r.get("unsteerable"):
+        return "n/s"
+    value: Any = r
+    for part in key.split("."):
+        value = value.get(part) if isinstance(value, dict) else None
+    if value is None:
+        return missing
+    return f"{100 * value:.1f}" + ("†" if r.get("replay_used") == "compositional" else "")
 
 
 def _git_commit() -> str:
@@ -320,6 +336,14 @@ class Trainer:
             self._ctx = ctx
         return self._ctx
 
+    def warm_up(self) -> None:
+        """Start the fork server now, so that its imports overlap with the stages before training."""
+        if self.launcher == "fork":
+            from multiprocessing import forkserver
+
+            self._context()
+            forkserver.ensure_running()
+
     def run_one(self, argv: list[str], log_path: Path) -> tuple[int, float]:
         """Run one training; returns ``(exit status, wall seconds)``."""
         env = dict(os.environ, HF_HUB_OFFLINE="1", OMP_NUM_THREADS=str(self.threads))
@@ -392,6 +416,7 @@ class Benchmark:
         self.s = opts.suite
         self.out = opts.output_dir
         self.failures: list[str] = []
+        self.all_failures: list[str] = []
         self.trainer = Trainer(opts.launcher, opts.jobs, opts.threads)
 
     # -- layout -------------------------------------------------------------------------------------
@@ -523,7 +548,8 @@ class Benchmark:
                     self._fail(f"train {job.task}/{job.method}: skipped, {job.needs} did not train")
                     continue
                 if job.episodes is not None and not job.episodes:
-                    self._fail(f"train {job.task}/{job.method}: no demonstration satisfies the preference")
+                    # A result, not a failure: the user's retraining alternative does not exist here.
+                    _log(f"  train {job.task}/{job.method}: not run, no demonstration satisfies the preference")
                     _write_json(self.train_record(job.task, job.method),
                                 {"rc": -1, "reason": "no demonstration satisfies the preference", "episodes": []})
                     continue
@@ -534,7 +560,7 @@ class Benchmark:
                 items.append((job, self.train_argv(job), run.parent / f"{job.method}.log"))
             skipped = len(wave) - len(items)
             if skipped:
-                _log(f"  train: reusing {skipped} finished or skipped run(s)")
+                _log(f"  train: {skipped} run(s) reused or not run")
 
             def done(job: TrainJob, rc: int, wall: float) -> None:
                 rec = {"rc": rc, "wall_s": wall, "policy_type": job.policy_type, "steps": self.s.steps,
@@ -574,42 +600,76 @@ class Benchmark:
         return methods
 
     def stage_steer(self) -> None:
+        """Steer through ``lerobot-restruct steer``'s own ``run``; strict replay first, then compositional.
+
+        When strict replay rejects every representative trajectory (possible with few of them, e.g. in
+        the PMM-data ablation), the benchmark does what the error message advises a user to do and
+        retries with ``--replay compositional``; tables mark such cells with a dagger. A preference that
+        neither mode can steer is a result ("n/s": not steerable), not a failure of the run.
+        """
         from tqdm import tqdm
 
         from lerobot_restruct.envs import get_task
         from lerobot_restruct.steering import cli as steer_cli
+        from lerobot_restruct.steering.errors import SteeringError
 
         jobs = self.steer_jobs()
         for task, method, replay, pref in tqdm(jobs, desc="steer", unit="policy"):
             target = self.steered_dir(task, method, replay, pref)
-            record = target.parent / f"{target.name}.json"
-            if (target / "config.json").is_file() and record.is_file() and not self.o.fresh:
-                continue
+            record = self.steer_record(task, method, replay, pref)
+            if record.is_file() and not self.o.fresh:
+                rec = _read_json(record)
+                if rec.get("unsteerable") or (target / "config.json").is_file():
+                    continue
             if not self.trained(task, method):
                 self._fail(f"steer {task}/{method}/{replay}/{pref}: skipped, {method} did not train")
                 continue
-            if target.exists():
-                shutil.rmtree(target)
             formula = get_task(task).preferences[pref].formula
-            argv = [f"--policy.path={self.ckpt(task, method)}", f"--preference={formula}", "--syntax=labels",
-                    f"--replay={replay}", f"--output_dir={target}"]
             target.parent.mkdir(parents=True, exist_ok=True)
             log_path = target.parent / f"{target.name}.log"
+            modes = [replay] + (["compositional"] if replay == "strict" else [])
+            errors: list[str] = []
+            crashed = False
             t0 = time.perf_counter()
+            done = None
             with open(log_path, "w") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
-                try:
-                    rc = steer_cli.main(argv)
-                except Exception:  # a bug in a lower layer: keep the benchmark going, keep the trace
-                    traceback.print_exc()
-                    rc = 1
+                for mode in modes:
+                    if target.exists():
+                        shutil.rmtree(target)
+                    argv = [f"--policy.path={self.ckpt(task, method)}", f"--preference={formula}",
+                            "--syntax=labels", f"--replay={mode}", f"--output_dir={target}"]
+                    t0 = time.perf_counter()
+                    try:
+                        steer_cli.run(steer_cli.build_parser().parse_args(argv))
+                    except SteeringError as e:  # the preference cannot be steered this way: a result
+                        errors.append(f"{mode}: {e}")
+                        print(f"replay {mode}: {e}")
+                        continue
+                    except Exception as e:  # a bug in a lower layer: keep the benchmark going, keep the trace
+                        traceback.print_exc()
+                        errors.append(f"{mode}: {type(e).__name__}: {e}")
+                        crashed = True
+                        break
+                    done = (mode, argv)
+                    break
             wall = time.perf_counter() - t0
-            if rc != 0:
-                self._fail(f"steer {task}/{method}/{replay}/{pref}: exit {rc}, see {log_path}")
+            if done is None:
+                if not crashed:
+                    _write_json(record, {"unsteerable": True, "reason": errors, "replay": replay})
+                    _log(f"  steer {task}/{method}/{replay}/{pref}: not steerable ({errors[-1][:160]})")
+                else:
+                    self._fail(f"steer {task}/{method}/{replay}/{pref}: {errors[-1] if errors else 'failed'}; "
+                               f"see {log_path}")
                 continue
+            mode, argv = done
             info = _read_json(target / "steering.json")
             _write_json(record, {"wall_s": wall, "argv": ["lerobot-restruct", "steer", *argv],
                                  "timings_ms": info.get("timings_ms", {}), "formula_over_clusters": info.get("formula"),
-                                 "replay": replay})
+                                 "replay": replay, "replay_used": mode, "strict_error": errors[0] if errors else None})
+
+    def steer_record(self, task: str, method: str, replay: str, pref: str) -> Path:
+        d = self.steered_dir(task, method, replay, pref)
+        return d.parent / f"{d.name}.json"
 
     # -- stage 4: evaluation ------------------------------------------------------------------------
     def eval_jobs(self) -> list[tuple[str, str, Path | None, str | None, str]]:
@@ -646,6 +706,12 @@ class Benchmark:
             _log(f"  eval: reusing {len(jobs) - len(todo)} finished evaluation(s)")
         cache: tuple[Path | None, Any] = (None, None)
         for task, key, path, pref, method in tqdm(todo, desc="eval", unit="eval"):
+            steer_rec = Path(path).parent / f"{Path(path).name}.json" if path is not None else None
+            steer_info = _read_json(steer_rec) if steer_rec is not None and steer_rec.is_file() else {}
+            if steer_info.get("unsteerable"):
+                _write_json(self.eval_path(task, key), {"unsteerable": True, "reason": steer_info.get("reason"),
+                                                        "method": method, "preference": pref})
+                continue
             if path is None or not (Path(path) / "config.json").is_file():
                 self._fail(f"eval {task}/{key}: skipped, no checkpoint at {path}")
                 continue
@@ -661,6 +727,7 @@ class Benchmark:
             data = result.to_json()
             data["params"] = sum(p.numel() for p in cache[1][0].parameters())
             data["method"] = method
+            data["replay_used"] = steer_info.get("replay_used")
             _write_json(self.eval_path(task, key), data)
 
     def result(self, task: str, key: str) -> dict[str, Any] | None:
@@ -723,7 +790,8 @@ class Benchmark:
                             times.append(1e3 * (time.perf_counter() - t0))
                     times = times[3:]  # warm-up
                     rows.append({"policy": method, "batch": b, "what": what, "calls": len(times),
-                                 "median_ms": statistics.median(times), "p90_ms": float(np.percentile(times, 90)),
+                                 "mean_ms": statistics.fmean(times), "median_ms": statistics.median(times),
+                                 "p90_ms": float(np.percentile(times, 90)),
                                  "params": sum(p.numel() for p in policy.parameters())})
         return {"task": task, "rows": rows}
 
@@ -882,7 +950,7 @@ class Benchmark:
                               "mean_band_width_m": float((hi - lo).mean())}
         for b in boundaries:
             ax.axvline(b, color="grey", lw=0.7, ls="--")
-        ax.set_xlabel("step (dashed: skill boundaries of the reference)")
+        ax.set_xlabel("step" + (" (dashed: skill boundaries of the reference)" if boundaries else ""))
         ax.set_ylabel("gripper distance to reference (m)")
         ax.set_title(f"{task} {pref}: {self.s.tube_rollouts} noise-perturbed rollouts (sigma={self.s.tube_noise}), "
                      "median and 10-90 %", fontsize=9)
@@ -908,8 +976,7 @@ class Benchmark:
             train.setdefault(job.task, {})[job.method] = _read_json(rec) if rec.is_file() else None
         steer = {}
         for task, method, replay, pref in self.steer_jobs():
-            d = self.steered_dir(task, method, replay, pref)
-            rec = d.parent / f"{d.name}.json"
+            rec = self.steer_record(task, method, replay, pref)
             steer.setdefault(task, {})[f"{method}__{replay}__{pref}"] = _read_json(rec) if rec.is_file() else None
         timings = _read_json(self.out / "timings.json") if (self.out / "timings.json").is_file() else {}
         pics = self.pictures_dir() / "pictures.json"
@@ -927,7 +994,7 @@ class Benchmark:
             "timings": timings,
             "pictures": _read_json(pics) if pics.is_file() else {},
             "targets": self.targets(),
-            "failures": self.failures,
+            "failures": self.all_failures or self.failures,
         }
 
     def targets(self) -> list[dict[str, Any]]:
@@ -941,6 +1008,8 @@ class Benchmark:
                 bb = self.best_baseline(task, pref)
                 rb = self.result(task, f"{bb}__rf__{pref}") if bb else None
                 rs = self.result(task, f"restruct__strict__{pref}")
+                if rs is not None and rs.get("unsteerable"):
+                    rs = {"srp": 0.0, "sr": 0.0}  # not steerable: ReStruct cannot satisfy it at all
                 row: dict[str, Any] = {"task": task, "preference": pref, "best_baseline": bb,
                                        "restruct_srp": rs["srp"] if rs else None,
                                        "baseline_srp": rb["srp"] if rb else None,
@@ -990,13 +1059,25 @@ class Benchmark:
             ("report", self.stage_report),
         ]
         chosen = [(n, f) for n, f in stages if n in self.o.stages]
+        if "train" in self.o.stages:
+            self.trainer.warm_up()
+        fail_path = self.out / "failures.json"
+        by_stage: dict[str, list[str]] = _read_json(fail_path) if fail_path.is_file() and not self.o.fresh else {}
         for i, (name, fn) in enumerate(chosen, 1):
             _log(f"\n[{i}/{len(chosen)}] {name}  ({time.perf_counter() - t0:.0f} s so far)")
+            before = len(self.failures)
+            if name == "report":  # the report lists the failures of every stage, this run's or an earlier one's
+                self.all_failures = [f for st in STAGES if st != "report" for f in by_stage.get(st, [])]
             fn()
+            by_stage[name] = self.failures[before:]
+            _write_json(fail_path, by_stage)
         _log(f"\nbenchmark {self.s.name} finished in {time.perf_counter() - t0:.0f} s; results: {self.out}")
         if self.failures:
             _log(f"{len(self.failures)} failure(s):\n  " + "\n  ".join(self.failures))
             return 1
+        earlier = [f for st, fs in by_stage.items() if st not in self.o.stages for f in fs]
+        if earlier:
+            _log(f"{len(earlier)} failure(s) of earlier runs remain in stages not rerun: {earlier}")
         return 0
 
 
@@ -1141,6 +1222,10 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
         + f", {max(s['pmm_trajs'])} representative trajectories. Everything else is LeRobot's default."
         + (" Observations include camera images." if s["pixels"] else " Observations: state and environment state.")
     )
+    out.append("Legend: `fail` = the stage failed (see the failures below); `n/s` = not steerable (no "
+               "representative trajectory, nor a stitching of them, satisfies the preference); `†` = strict replay "
+               "rejected every representative trajectory and the policy was steered with `--replay compositional`; "
+               "`—` = not run.")
     if res["failures"]:
         out.append("**Failures in this run** (their cells read `fail`): " + "; ".join(res["failures"]))
 
@@ -1158,25 +1243,25 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
             row: list[Any] = [f"{METHOD_NAMES[m]} (reject filtering)"]
             for t in t1:
                 b = _get(res, t, f"{m}__base")
-                row.append(_pct(b["sr"] if b else None))
+                row.append(_cell(b, "sr"))
                 for p in _prefs(res, t):
                     r = _get(res, t, f"{m}__rf__{p}")
-                    row += [_pct(r["srp"] if r else None)] * 2
+                    row += [_cell(r, "srp")] * 2
             rows.append(row)
         row = ["ACT retrained on preference-filtered demos"]
         for t in t1:
             row.append("—")
             for p in _prefs(res, t):
                 r = _get(res, t, f"act_filtered_{p}__{p}")
-                row += [_pct(r["sr"]) if r else "—", _pct(r["srp"]) if r else "—"]
+                row += [_cell(r, "sr", "—"), _cell(r, "srp", "—")]
         rows.append(row)
         row = ["**ReStruct**"]
         for t in t1:
             b = _get(res, t, "restruct__base")
-            row.append(_pct(b["sr"] if b else None))
+            row.append(_cell(b, "sr"))
             for p in _prefs(res, t):
                 r = _get(res, t, f"restruct__strict__{p}")
-                row += [_pct(r["sr"] if r else None), _pct(r["srp"] if r else None)]
+                row += [_cell(r, "sr"), _cell(r, "srp")]
         rows.append(row)
         out.append(_table(header, rows))
         out.append("The ACT retrain row is not in the paper: it is the LeRobot user's other option (retraining on "
@@ -1202,8 +1287,8 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                 r = _get(res, "skill_chain", pattern.format(p=p))
                 params = params or (r or {}).get("params")
                 for k in (3, 4, 5):
-                    cells.append(_pct((r.get("k_of_5") or {}).get(f"{k}/5")) if r else "—")
-            row.append(f"{params / 1e6:.2f}" if params else "—")
+                    cells.append(_cell(r, f"k_of_5.{k}/5", "—"))
+            row.append(f"{params / 1e6:.3f}" if params else "—")
             rows.append(row + cells)
         out.append(_table(header, rows))
         out.append("For the unsteered baselines k/5 is measured on their own rollouts: how far they get in the asked "
@@ -1222,8 +1307,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
             for t in abl_tasks:
                 b, r = _get(res, t, base_key), _get(res, t, key)
                 ran = t in s["ablation_tasks"] or "no_ac" not in key
-                row += ([_pct(b["sr"] if b else None), _pct(r["sr"] if r else None), _pct(r["srp"] if r else None)]
-                        if ran else ["—"] * 3)
+                row += [_cell(b, "sr"), _cell(r, "sr"), _cell(r, "srp")] if ran else ["—"] * 3
             rows.append(row)
         out.append(_table(header, rows))
         out.append("w/o Replay: the product skeleton with the base action lists (`--replay none`); its Base SR is "
@@ -1242,7 +1326,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                 row = [f"**ReStruct ({k} trajs)**" if k == top else f"- {k} trajs"]
                 for t in ab:
                     b, r = _get(res, t, f"{m}__base"), _get(res, t, f"{m}__strict__phi1")
-                    row += [_pct(b["sr"] if b else None), _pct(r["sr"] if r else None), _pct(r["srp"] if r else None)]
+                    row += [_cell(b, "sr"), _cell(r, "sr"), _cell(r, "srp")]
                 rows.append(row)
             out.append(_table(header, rows))
             out.append("Each row is trained separately (`--policy.extraction.representative_min=K`), on 100 % of the "
@@ -1254,7 +1338,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                 row = [f"**ReStruct ({round(100 * f)} % demos)**" if f >= 1.0 else f"- {round(100 * f)} % demos"]
                 for t in ab:
                     b, r = _get(res, t, f"{m}__base"), _get(res, t, f"{m}__strict__phi1")
-                    row += [_pct(b["sr"] if b else None), _pct(r["sr"] if r else None), _pct(r["srp"] if r else None)]
+                    row += [_cell(b, "sr"), _cell(r, "sr"), _cell(r, "srp")]
                 rows.append(row)
             out.append(_table(header, rows))
             out.append("The controller is trained on the first X % of the demonstrations (`--dataset.episodes`); "
@@ -1267,14 +1351,15 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
         rows = []
         for r in lat["rows"]:
             if "error" in r:
-                rows.append([r["policy"], "—", "—", "—", "—", r["error"]])
+                rows.append([r["policy"], "—", "—", "—", "—", "—", r["error"]])
                 continue
-            rows.append([METHOD_NAMES.get(r["policy"], r["policy"]), r["batch"], r["what"], f"{r['median_ms']:.3f}",
-                         f"{r['p90_ms']:.3f}", f"{r['params'] / 1e6:.2f}"])
+            rows.append([METHOD_NAMES.get(r["policy"], r["policy"]), r["batch"], r["what"], f"{r['mean_ms']:.3f}",
+                         f"{r['median_ms']:.3f}", f"{r['p90_ms']:.3f}", f"{r['params'] / 1e6:.3f}"])
         out.append(f"`select_action` latency on {lat['task']} observations (trained checkpoints, device "
                    f"{res['device']}, torch threads 1). ACT and Diffusion act in chunks: their `select_action` "
-                   "mostly pops a queue, so a full model call (empty queue) is shown too.")
-        out.append(_table(["Policy", "Batch", "What", "Median ms", "p90 ms", "Params (M)"], rows))
+                   "mostly pops a queue (the mean over calls is the amortised cost, the median is a queue pop), so a "
+                   "full model call (empty queue) is shown too.")
+        out.append(_table(["Policy", "Batch", "What", "Mean ms", "Median ms", "p90 ms", "Params (M)"], rows))
     rows = []
     for t in s["tasks"]:
         for p in _prefs(res, t):
@@ -1282,11 +1367,15 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
             tr = (res["train"].get(t) or {}).get(f"act_filtered_{p}")
             if st is None and tr is None:
                 continue
+            unsteerable = bool(st and st.get("unsteerable"))
+            if unsteerable:
+                st = None
             compute = (st or {}).get("timings_ms", {}).get("total")
             n_eps = len(tr["episodes"]) if tr and tr.get("episodes") is not None else None
             retrain = tr.get("wall_s") if tr and tr.get("rc") == 0 else None
-            rows.append([t, p, f"{compute:.1f}" if compute is not None else "fail",
-                         f"{st['wall_s']:.1f}" if st else "fail",
+            missing = "n/s" if unsteerable else "fail"
+            rows.append([t, p, f"{compute:.1f}" if compute is not None else missing,
+                         f"{st['wall_s']:.1f}" if st else missing,
                          f"{retrain:.0f}" if retrain is not None else ("no demos" if n_eps == 0 else "—"),
                          n_eps if n_eps is not None else "—",
                          f"{retrain / st['wall_s']:.0f}x" if retrain and st else "—"])

@@ -1,0 +1,126 @@
+"""``lerobot-restruct benchmark`` end to end on the micro suite, and its markdown section handling.
+
+The micro run trains every policy for a few steps, so its numbers mean nothing: the test checks that
+every stage ran and that results.json and the report hold every table, never how well anything does.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from lerobot_restruct import benchmark
+from lerobot_restruct.benchmark import SUITES, main, render_report, replace_section
+
+TABLES = (
+    "### Table 1: Base SR and preference SR/SRP",
+    "### Table 3: skill_chain, first k of 5 skills in the asked order (%)",
+    "### Table 4: ablations (phi1)",
+    "### Appendix: representative trajectories for the PMM (PMM-data ablation, phi1)",
+    "### Appendix: demonstrations for the base policy (base-data ablation, phi1)",
+    "### Timings",
+    "### Pictures",
+    "### Targets",
+)
+
+
+@pytest.fixture(scope="module")
+def micro_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, Path, Path, Path]:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ["HF_HUB_OFFLINE"] = "1"
+    tmp = tmp_path_factory.mktemp("bench")
+    out, md, images = tmp / "out", tmp / "BENCHMARKS.md", tmp / "images"
+    md.write_text("# Benchmarks\n\n## Someone else's section\n\nkeep me\n")
+    rc = main(["--suite", "micro", f"--output_dir={out}", f"--benchmarks_md={md}", f"--images_dir={images}"])
+    return rc, out, md, images
+
+
+def test_micro_suite_runs_every_stage(micro_run: tuple[int, Path, Path, Path]) -> None:
+    rc, out, _, _ = micro_run
+    res = json.loads((out / "results.json").read_text())
+    assert res["failures"] == [], res["failures"]
+    assert rc == 0
+    suite = SUITES["micro"]
+    # every training run finished (or had no demonstrations to train on), with its exact argv recorded
+    for task, runs in res["train"].items():
+        for method, rec in runs.items():
+            assert rec is not None, (task, method)
+            assert rec["rc"] == 0 or rec.get("reason"), (task, method, rec)
+            if rec["rc"] == 0:
+                assert rec["argv"][0] == "lerobot-train" and f"--steps={suite.steps}" in rec["argv"]
+                assert (out / "train" / task / method / "checkpoints" / "last" / "pretrained_model").is_dir()
+    # reject filtering: the baselines' preference SRP comes from unsteered rollouts judged on the labels
+    for task in suite.tasks:
+        ev = res["eval"][task]
+        for key in ("act__base", "act__rf__phi1", "diffusion__base", "diffusion__rf__phi1", "restruct__base",
+                    "restruct__strict__phi1", "restruct__none__phi1"):
+            r = ev[key]
+            assert r is not None, (task, key)
+            if not r.get("unsteerable"):
+                assert 0.0 <= r["srp"] <= r["sr"] <= 1.0
+                assert r["episodes"] == suite.eval_episodes * len(suite.eval_seeds)
+        assert ev["act__rf__phi1"] and ev["act__rf__phi1"]["formula"]
+    assert res["eval"]["skill_chain"]["act__rf__phi1"]["k_of_5"] is not None
+    for key in ("restruct_no_ac__base", "restruct_pmm2__base", "restruct_data50__base"):
+        assert res["eval"]["stack_cube"][key] is not None, key
+    lat = res["timings"]["latency"]["rows"]
+    want = {(p, b) for p in ("restruct", "act", "diffusion") for b in (1, 32)}
+    assert {(r["policy"], r["batch"]) for r in lat} == want
+    dfa = res["timings"]["dfa"]["rows"]
+    assert dfa and all(r["builtin_ms"] is not None and r["builtin_ms"] > 0 for r in dfa)
+    pics = res["pictures"]
+    assert pics["skeletons"]["stack_cube"] and pics["episode_lengths"]["stack_cube"] and pics["tubes"]
+    for f in (out / "pictures").glob("*.png"):
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "pictures" / pics["tubes"]["file"]).is_file()
+
+
+def test_micro_report_has_every_table(micro_run: tuple[int, Path, Path, Path]) -> None:
+    _, out, md, images = micro_run
+    report = (out / "BENCHMARKS_micro.md").read_text()
+    for title in TABLES:
+        assert title in report, title
+    assert "lerobot-restruct benchmark --suite micro" in report and "machine:" in report and "seeds 0" in report
+    text = md.read_text()
+    assert "## Someone else's section\n\nkeep me\n" in text  # other sections untouched
+    assert text.count("## Suite benchmark (lerobot-restruct benchmark --suite micro)") == 1
+    for title in TABLES:
+        assert title in text
+    assert sorted(p.name for p in images.glob("*.png")) == sorted(p.name for p in (out / "pictures").glob("*.png"))
+    # rerunning reuses every finished stage and rewrites the same section in place (no duplicate)
+    rc = main(["--suite", "micro", f"--output_dir={out}", f"--benchmarks_md={md}", "--images_dir=none",
+               "--stages=report"])
+    assert rc == 0
+    again = md.read_text()
+    assert again.count("## Suite benchmark (lerobot-restruct benchmark --suite micro)") == 1
+    assert "keep me" in again
+
+
+def test_replace_section_keeps_other_sections(tmp_path: Path) -> None:
+    md = tmp_path / "B.md"
+    md.write_text("# B\n\n## A\n\na\n\n## Suite benchmark (x)\n\nold\n\n## C\n\nc\n")
+    replace_section(md, "## Suite benchmark (x)", "new body")
+    assert md.read_text() == "# B\n\n## A\n\na\n\n## Suite benchmark (x)\n\nnew body\n\n## C\n\nc\n"
+    replace_section(tmp_path / "new.md", "## S", "body")
+    assert (tmp_path / "new.md").read_text() == "# Benchmarks\n\n## S\n\nbody\n"
+
+
+def test_bad_arguments_are_rejected_before_anything_runs(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "o"
+    assert main(["--suite", "micro", f"--output_dir={out}", "--tasks=stack_cub"]) == 2
+    assert "unknown task" in capsys.readouterr().err and not out.exists()
+    assert main(["--suite", "micro", f"--output_dir={out}", "--stages=trian"]) == 2
+    assert "unknown stage" in capsys.readouterr().err and not out.exists()
+
+
+def test_report_marks_missing_cells(tmp_path: Path) -> None:
+    res = {
+        "suite": benchmark.asdict(SUITES["micro"]), "command": "c", "machine": "m", "device": "cpu", "commit": "x",
+        "date": "d", "train": {}, "steer": {}, "timings": {}, "pictures": {}, "targets": [], "failures": ["boom"],
+        "eval": {"stack_cube": {"restruct__strict__phi1": {"unsteerable": True}}},
+    }
+    text = render_report(res)
+    assert "n/s" in text and "fail" in text and "boom" in text
