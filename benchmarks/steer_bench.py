@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
                     times, cpu, r = timed(lambda f=formula, m=mode, s=sk: steer_skeleton(s, f, replay=m), args.repeat)
                 except SteeringError as e:
                     print(f"| {task} | {size} | {pname} | {mode} | - | - | - | {type(e).__name__}: "
-                          f"{str(e).splitlines()[0][:70]} | | | |")
+                          f"{str(e).splitlines()[0][:70].replace('|', '∨')} | | | |")  # keep the table intact
                     continue
                 rr = r.replay_result
                 dfa_ms = r.timings["dfa"]
