@@ -1,0 +1,127 @@
+"""Fast unit tests of extraction's parts: config, input checks, HDBSCAN parameters, subsampling, structure helpers."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from lerobot_restruct.skeleton import PMM, Edge, SkeletonError
+from lerobot_restruct.skeleton.episodes import EpisodeArrays
+from lerobot_restruct.skeleton.extract import ExtractionConfig, extract_skeleton
+from lerobot_restruct.skeleton.extract.alphabet_fit import (
+    fit_alphabet,
+    hdbscan_parameters,
+    label_table,
+    stratified_subsample,
+)
+from lerobot_restruct.skeleton.extract.pipeline import choose_representatives
+from lerobot_restruct.skeleton.extract.structure import branching, isomorphic, minimize_structure
+
+
+def test_config_defaults_are_enaps_and_json_able():
+    c = ExtractionConfig()
+    assert (c.min_cluster_size_fraction, c.min_cluster_size_floor, c.min_samples_fraction) == (0.035, 10, 0.25)
+    assert (c.cluster_selection_epsilon, c.cosine_threshold, c.action_tolerance) == (0.05, 0.6, 0.3)
+    assert (c.rnn_embedding_dim, c.rnn_hidden_dim, c.contrastive_margin, c.rnn_batch_size) == (16, 64, 0.5, 512)
+    assert c.representative_min >= 10 and c.max_stored_features == 5000
+    d = json.loads(json.dumps(c.to_dict()))
+    assert ExtractionConfig.from_dict(d) == c
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("feature_type", "depth", "feature_type"),
+        ("representative_fraction", 0.0, "representative_fraction"),
+        ("rnn_hidden_dim", 0, "rnn_hidden_dim"),
+        ("cosine_threshold", 1.5, "cosine_threshold"),
+        ("action_tolerance", -1.0, "action_tolerance"),
+    ],
+)
+def test_config_rejects_bad_values(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        ExtractionConfig(**{field: value}).validate()
+    with pytest.raises(ValueError, match="unknown extraction settings"):
+        ExtractionConfig.from_dict({"tau": 0.6})
+
+
+def test_hdbscan_parameters_follow_enap():
+    c = ExtractionConfig()
+    assert hdbscan_parameters(100, c) == (10, 2)  # floors
+    assert hdbscan_parameters(4000, c) == (140, 35)  # 0.035 * 4000, 0.25 * 140
+
+
+def test_stratified_subsample_keeps_every_symbol():
+    labels = np.asarray([0] * 9990 + [1] * 10)
+    idx = stratified_subsample(labels, 100)
+    assert len(idx) <= 101 and set(labels[idx]) == {0, 1}
+    assert np.array_equal(stratified_subsample(labels[:50], 100), np.arange(50))
+
+
+def test_fit_alphabet_clusters_blobs_and_keeps_noise():
+    rng = np.random.default_rng(0)
+    blobs = [rng.normal(c, 0.1, size=(200, 2)) for c in ((0, 0), (5, 5), (0, 5))]
+    outliers = np.asarray([[20.0, -20.0], [-20.0, 20.0]])
+    raw = np.concatenate([*blobs, outliers])
+    n = len(raw)
+    labels = [frozenset({"left"}) if x[0] < 2 else frozenset() for x in raw]
+    fit = fit_alphabet(raw, ExtractionConfig(), np.zeros(n, int), np.arange(n), labels)
+    a = fit.alphabet
+    assert a.symbols == ["c0", "c1", "c2", "noise"]
+    assert [a.symbols[i] for i in fit.symbols[[0, 200, 400, n - 1]]] == ["c0", "c1", "c2", "noise"]
+    np.testing.assert_allclose(a.centroids["c1"], fit.z[200:400].mean(0), atol=1e-5)
+    table = label_table(a.symbols, fit.symbols, labels, ["left"])
+    assert table["c0"]["left"] == 1.0 and table["c1"]["left"] == 0.0
+    assert a.assign(a.normalize(np.asarray([5.1, 4.9]))) == "c1"
+    assert a.assign(a.normalize(np.asarray([5.1, 4.9])), allowed=["c0", "c2"]) in ("c0", "c2")
+    with pytest.raises(SkeletonError, match="min_cluster_size"):
+        fit_alphabet(raw[:15], ExtractionConfig(), np.zeros(15, int), np.arange(15))
+
+
+def test_episode_checks_name_the_problem():
+    ok = EpisodeArrays(0, np.zeros((5, 2)), np.zeros((5, 1)), np.arange(5))
+    with pytest.raises(SkeletonError, match="actions of shape"):
+        EpisodeArrays(1, np.zeros((5, 2)), np.zeros((4, 1)), np.arange(5)).validate()
+    with pytest.raises(SkeletonError, match="NaN"):
+        EpisodeArrays(1, np.full((5, 2), np.nan), np.zeros((5, 1)), np.arange(5)).validate()
+    with pytest.raises(SkeletonError, match="not unique"):
+        extract_skeleton([ok, ok], progress=False)
+    with pytest.raises(SkeletonError, match="no episodes"):
+        extract_skeleton([], progress=False)
+    other = EpisodeArrays(2, np.zeros((5, 3)), np.zeros((5, 1)), np.arange(5))
+    with pytest.raises(SkeletonError, match="disagree"):
+        extract_skeleton([ok, other], progress=False)
+
+
+def test_representatives_fraction_and_minimum():
+    c = ExtractionConfig(representative_fraction=0.1, representative_min=10)
+    assert len(choose_representatives(30, c)) == 10
+    assert len(choose_representatives(500, c)) == 50
+    assert choose_representatives(5, c) == [0, 1, 2, 3, 4]
+    assert choose_representatives(500, c) == choose_representatives(500, c)
+
+
+def _pmm(edges: list[tuple[str, str, str]]) -> PMM:
+    states = sorted({e[0] for e in edges} | {e[2] for e in edges}, key=lambda s: int(s[1:]))
+    syms = sorted({e[1] for e in edges})
+    fan: dict[tuple[str, str], int] = {}
+    for s, a, _ in edges:
+        fan[(s, a)] = fan.get((s, a), 0) + 1
+    return PMM(states, syms, "q0", [Edge(s, a, t, 1.0 / fan[(s, a)]) for s, a, t in edges]).validate()
+
+
+def test_minimize_merges_bisimilar_states_only():
+    # q1 and q2 are equivalent (both loop on b then d -> q3); q4 is a different ending.
+    p = _pmm([("q0", "a", "q1"), ("q0", "c", "q2"), ("q1", "b", "q1"), ("q2", "b", "q2"),
+              ("q1", "d", "q3"), ("q2", "d", "q3"), ("q3", "d", "q3"), ("q0", "e", "q4")])
+    m = minimize_structure(p)
+    assert len(m.states) == 4
+    assert branching(m) == {"a": ["q1"], "c": ["q1"], "e": ["q4"]}
+    q = _pmm([("q0", "a", "q1"), ("q1", "b", "q1")])
+    assert not isomorphic(m, q, {s: s for s in "abcde"})
+    assert isomorphic(m, m, {s: s for s in "abcde"})
+    assert not isomorphic(m, m, {"a": "c", "c": "a", "b": "b", "d": "d"})  # 'e' is unmapped
+    ignored = minimize_structure(p, ignore_symbols=["e"])
+    assert "q4" not in ignored.states
