@@ -114,3 +114,11 @@ def test_missing_checkpoint_and_help(tmp_path: Path, capsys: pytest.CaptureFixtu
         main(["--help"])
     assert e.value.code == 0 and "examples:" in capsys.readouterr().out
     shutil.rmtree(tmp_path / "o", ignore_errors=True)
+
+
+def test_top_level_dispatch(capsys: pytest.CaptureFixture) -> None:
+    from lerobot_restruct.cli import main as top
+
+    with pytest.raises(SystemExit) as e:
+        top(["steer", "--help"])
+    assert e.value.code == 0 and "--policy.path" in capsys.readouterr().out

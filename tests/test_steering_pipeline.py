@@ -205,3 +205,9 @@ def test_auto_reads_text_as_natural_language_only_when_a_vlm_is_offered() -> Non
         n = len(vlm.requests)
         assert steer_skeleton(sk, "F c3", vlm={"base_url": vlm.url, "model": "m"}).syntax == "clusters"
         assert len(vlm.requests) == n
+
+
+def test_unsatisfiable_label_preference_names_the_preference() -> None:
+    with pytest.raises(SteeringError, match="steering by 'G !red_on_green & G !blue_on_green'") as e:
+        steer_skeleton(make_skeleton(), "G !red_on_green & G !blue_on_green")
+    assert len(e.value.rejections) == 5  # every representative trajectory, with where it was rejected

@@ -247,6 +247,13 @@ def steer_skeleton(
     except SkeletonError as e:
         # A skeleton the product cannot read (e.g. a symbol missing from the DFA's alphabet).
         raise SteeringError(f"the skeleton cannot be steered by {to_string(formula)!r}: {e}") from e
+    except SteeringError as e:
+        if resolved == "clusters":
+            raise
+        # The replay's message shows the formula over clusters; say which preference it came from.
+        raise SteeringError(
+            f"steering by {preference!r} (read as {resolved}) failed: {e}", getattr(e, "rejections", None)
+        ) from e
     timings["product+replay"] = 1e3 * (time.perf_counter() - t1)
     steered = result.skeleton
     if steered is base or steered is skeleton:
