@@ -43,7 +43,9 @@ class ExtractionConfig:
         rnn_epochs, rnn_steps_per_epoch: the training length. Shrunk from ENAP's 32 x 128 to
             12 x 32 so that 100 demos extract in under 2 minutes on 2 CPU cores; the cosine
             learning-rate schedule spans all steps, as in ENAP.
-        rnn_lr: Adam learning rate (ENAP: 3e-4).
+        rnn_lr: Adam learning rate. ENAP uses 3e-4 over its 4,096 steps; with 10x fewer steps
+            3e-4 leaves the RNN undertrained (on the synthetic two-branch machine its hidden
+            states then do not remember the branch and the states merge), so the default is 3e-3.
         prioritized_replay: draw episodes with probability proportional to their last loss
             (ENAP's prioritised replay) instead of uniformly.
 

@@ -159,5 +159,8 @@ def extract_from_dataset(
     config = (config or ExtractionConfig()).validate()
     eps, keys, label_names = load_dataset_episodes(root, episodes, with_images=config.feature_type == "image")
     dataset = {"root": str(Path(root).expanduser().resolve()), "repo_id": repo_id, "episodes": len(eps)}
-    feature_keys = keys if config.feature_type == "state" else None
+    feature_keys = keys
+    if config.feature_type == "image":
+        info = json.loads((Path(root).expanduser() / "meta" / "info.json").read_text())
+        feature_keys = [str(_image_key(info.get("features", {})))]
     return extract(eps, config, feature_keys, label_names or None, progress, dataset=dataset).skeleton
