@@ -114,16 +114,18 @@ def mode_schedule(
 
 @contextlib.contextmanager
 def _fast_episode_writes() -> Iterator[None]:
-    """Skip LeRobot's per-row image embedding for episodes that have no image columns.
+    """Make LeRobot's image embedding batched, and skip it for episodes that have no image columns.
 
     LeRobot 0.6.1's ``DatasetWriter`` runs ``embed_images`` (a row-by-row ``datasets.map``) on every
     saved episode, even when no feature needs embedding; that is ~0.3 s an episode, most of the time
     of a state-only generation. ``embed_table_storage`` only changes image/audio/video columns, so
-    returning the episode unchanged when it has none writes the same parquet. Restored on exit; a
-    LeRobot without this function is left alone.
+    returning the episode unchanged when it has none writes the same parquet, and mapping it over
+    batches of rows embeds the same bytes. Restored on exit; a LeRobot without this function is left
+    alone.
     """
     import lerobot.datasets.dataset_writer as writer
     from datasets.features.features import require_storage_embed
+    from datasets.table import embed_table_storage
 
     original = getattr(writer, "embed_images", None)
     if original is None:
@@ -133,7 +135,10 @@ def _fast_episode_writes() -> Iterator[None]:
     def embed_images(dataset: Any) -> Any:
         if not any(require_storage_embed(f) for f in dataset.features.values()):
             return dataset
-        return original(dataset)
+        # Same embedding as LeRobot's, on whole batches of rows instead of one row at a time.
+        fmt = dataset.format
+        dataset = dataset.with_format("arrow").map(embed_table_storage, batched=True, batch_size=256)
+        return dataset.with_format(**fmt)
 
     writer.embed_images = embed_images
     try:
