@@ -493,8 +493,8 @@ class RestructPolicy(PreTrainedPolicy):
         emb = self.image_encoder(torch.cat(imgs, dim=0))
         return emb.reshape(n, b, -1).transpose(0, 1).reshape(b, -1)
 
-    def _controller(self, z: Tensor, img: Tensor | None, edge: Tensor) -> tuple[Tensor, Tensor]:
-        """``(a, a_prt)`` for normalised features ``z`` ``[B, D]`` under active edges ``edge`` ``[B]``."""
+    def _controller(self, z: Tensor, img: Tensor | None, edge: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """``(a, a_raw, a_prt)`` for normalised features ``z`` ``[B, D]`` under active edges ``edge`` ``[B]``."""
         b = z.shape[0]
         h_both = self.state_encoder(torch.cat([z, self.edge_centroid[edge]], dim=0))
         h, h_c = h_both[:b], h_both[b:]
@@ -516,14 +516,9 @@ class RestructPolicy(PreTrainedPolicy):
         extra = [h - h_c] + ([] if img is None else [img]) + [a_prt]
         a_raw = a_prt + self.residual(torch.cat(extra, dim=-1))
         if not self.config.use_attention_clamp:
-            return a_raw, a_prt
-        lo, hi = self.list_min[edge], self.list_max[edge]
-        a = torch.maximum(torch.minimum(a_raw, hi), lo)
-        if self.training:
-            # Straight-through clamp: the forward value is clamped, the gradient passes as if unclamped,
-            # so an out-of-range a_raw is still pulled towards the demonstrated action.
-            a = a_raw + (a - a_raw).detach()
-        return a, a_prt
+            return a_raw, a_raw, a_prt
+        a = torch.maximum(torch.minimum(a_raw, self.list_max[edge]), self.list_min[edge])
+        return a, a_raw, a_prt
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         """Behaviour-cloning loss on a training batch; each frame's active edge is looked up by its ``index``."""
@@ -541,10 +536,17 @@ class RestructPolicy(PreTrainedPolicy):
         if bool((edge < 0).any()):
             raise IndexError("some frames of the batch are not in the dataset restruct replayed at construction")
         z = self._features(batch)
-        a, a_prt = self._controller(z, self._image_embedding(batch), edge)
+        a, a_raw, a_prt = self._controller(z, self._image_embedding(batch), edge)
         target = batch[ACTION].reshape(a.shape).to(a.dtype)
         dist = F.mse_loss if self.config.loss == "mse" else F.l1_loss
-        loss_act = dist(a, target)
+        if self.config.use_attention_clamp:
+            # The clamped action can only reach the list's range, so a_raw is trained towards the demo
+            # action projected onto that range. (A straight-through clamp on the raw target diverges: for
+            # demo actions outside the range it pushes a_raw outwards forever without changing the output.)
+            goal = torch.maximum(torch.minimum(target, self.list_max[edge]), self.list_min[edge])
+            loss_act = dist(a_raw, goal)
+        else:
+            loss_act = dist(a_raw, target)
         loss_prt = dist(a_prt, target)
         loss = loss_act + self.config.prototype_loss_weight * loss_prt
         with torch.no_grad():
@@ -577,7 +579,7 @@ class RestructPolicy(PreTrainedPolicy):
         """Track each env's PMM state, pick the active edge, and return the clamped action ``[B, A]``."""
         z = self._features(batch)
         edge = self._active_edges(z)
-        a, _ = self._controller(z, self._image_embedding(batch), edge)
+        a, _, _ = self._controller(z, self._image_embedding(batch), edge)
         return a
 
     # -- skeleton swaps and steering --------------------------------------------------------------
