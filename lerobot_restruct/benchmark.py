@@ -153,7 +153,7 @@ SUITES: dict[str, Suite] = {
     ),
     "small": Suite(
         name="small", tasks=("stack_cube", "peg_insert", "seq_push", "skill_chain"), preferences=("phi1", "phi2"),
-        episodes=60, steps=600, batch_size=32, eval_episodes=10, eval_seeds=(0, 1),
+        episodes=50, steps=500, batch_size=32, eval_episodes=10, eval_seeds=(0, 1),
         ablation_tasks=("stack_cube",), pmm_trajs=(10, 30, 50), data_fractions=(0.5, 0.75, 1.0),
         filtered_preferences=("phi1",), tube_task="skill_chain", tube_rollouts=64, tube_noise=0.1,
         latency_calls=200, eval_batch=10,
@@ -538,7 +538,10 @@ class Benchmark:
 
     def stage_train(self) -> None:
         jobs = self.train_jobs()
-        waves = [[j for j in jobs if j.needs is None], [j for j in jobs if j.needs is not None]]
+        # Longest runs first (Diffusion, then ACT, then restruct), so that parallel runs finish together.
+        cost = {"diffusion": 0, "act": 1, "restruct": 2}
+        waves = [sorted((j for j in jobs if (j.needs is None) == first), key=lambda j: cost[j.policy_type])
+                 for first in (True, False)]
         for wave in waves:
             items = []
             for job in wave:
@@ -712,6 +715,9 @@ class Benchmark:
                 _write_json(self.eval_path(task, key), {"unsteerable": True, "reason": steer_info.get("reason"),
                                                         "method": method, "preference": pref})
                 continue
+            rec = self.train_record(task, method)
+            if rec.is_file() and _read_json(rec).get("reason"):
+                continue  # deliberately not trained (no demonstration satisfies the preference)
             if path is None or not (Path(path) / "config.json").is_file():
                 self._fail(f"eval {task}/{key}: skipped, no checkpoint at {path}")
                 continue
