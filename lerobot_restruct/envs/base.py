@@ -464,6 +464,8 @@ class WaypointExpert:
     ``(pos, yaw, grip, done)``; ``done`` advances to the next phase. Gaussian noise of standard
     deviation ``noise`` is added to the motion components of every action (not to the gripper), so
     demonstrations differ while the controller corrects the perturbation in the following steps.
+    :meth:`plan` may set ``self.noise_scale`` (reset to 1 before each call) to damp the noise in
+    delicate phases, e.g. while placing or releasing an object.
     """
 
     gain: float = 1.0  # proportional gain: action = gain * error / max_delta (saturated)
@@ -475,6 +477,7 @@ class WaypointExpert:
         self.noise = float(noise)
         self.phase = 0
         self.phase_steps = 0
+        self.noise_scale = 1.0
 
     def plan(self) -> tuple[np.ndarray, float | None, float, bool]:
         """Target TCP position, target yaw (None: keep), grip command, and whether the phase is done."""
@@ -489,6 +492,7 @@ class WaypointExpert:
         """The action for the current state (float32, in [-1, 1])."""
         env = self.env
         for _ in range(8):  # a phase may finish at once; skip through finished phases this step
+            self.noise_scale = 1.0
             pos, yaw, grip, done = self.plan()
             if not done:
                 break
@@ -502,7 +506,7 @@ class WaypointExpert:
             parts.append(np.array([np.clip(dyaw, -1.0, 1.0)]))
         action = np.concatenate(parts)
         if self.noise > 0:
-            action = action + self.rng.normal(0.0, self.noise, size=action.shape)
+            action = action + self.rng.normal(0.0, self.noise * self.noise_scale, size=action.shape)
         action = np.clip(action, -1.0, 1.0)
         return np.concatenate([action, [grip]]).astype(np.float32)
 

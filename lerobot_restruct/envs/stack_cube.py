@@ -139,6 +139,8 @@ class StackCubeExpert(WaypointExpert):
         if self.phase == 4:  # over the destination cube
             t = np.array([dst[0], dst[1], dst[2] + 2 * HALF + 0.03]) + np.array([offset[0], offset[1], offset[2]])
             return t, None, closed, bool(np.linalg.norm(src[:2] - dst[:2]) < 0.004 and abs(t[2] - tcp[2]) < 0.01)
+        if self.phase >= 5:
+            self.noise_scale = 0.3  # placing and releasing: a shove now would knock the stack over
         if self.phase == 5:  # lower onto it
             t = np.array([dst[0], dst[1], dst[2] + 2 * HALF + 0.002]) + offset
             return t, None, closed, bool(src[2] - dst[2] < 2 * HALF + 0.004)
