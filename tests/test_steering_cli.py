@@ -122,3 +122,18 @@ def test_top_level_dispatch(capsys: pytest.CaptureFixture) -> None:
     with pytest.raises(SystemExit) as e:
         top(["steer", "--help"])
     assert e.value.code == 0 and "--policy.path" in capsys.readouterr().out
+
+
+def test_a_failure_while_saving_leaves_nothing(checkpoint: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                               capsys: pytest.CaptureFixture) -> None:
+    import lerobot_restruct.steering.cli as cli
+
+    def broken(result, out):  # e.g. a full disk while the pictures are written
+        (out / "base_skeleton.png").write_bytes(b"partial")
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(cli, "write_pictures", broken)
+    out = tmp_path / "steered"
+    rc = main([f"--policy.path={checkpoint}", "--preference=F c3", f"--output_dir={out}"])
+    assert rc == 1 and "No space left" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []  # neither the output folder nor the temporary one
