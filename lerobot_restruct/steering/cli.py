@@ -63,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default="builtin", choices=["auto", "spot", "builtin"],
                    help="DFA compiler (builtin: the one-hot progression compiler; auto: Spot when installed)")
     p.add_argument("--threshold", type=float, default=0.5, help="label grounding majority threshold in (0, 1]")
+    p.add_argument("--max_refinements", type=int, default=8,
+                   help="label grounding: at most this many extra cluster splits to agree with the labels on the demos")
     p.add_argument("--vlm.base_url", dest="vlm_base_url", default=None, help="OpenAI-compatible endpoint")
     p.add_argument("--vlm.model", dest="vlm_model", default=None, help="VLM model name")
     p.add_argument("--vlm.api_key", dest="vlm_api_key", default=None, help="VLM API key")
@@ -167,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
         backend=args.backend,
         ltl_syntax=args.ltl_syntax,
         threshold=args.threshold,
+        max_refinements=args.max_refinements,
     )
     print(result.summary())
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -175,6 +175,7 @@ def steer_skeleton(
     ltl_syntax: str = "auto",
     threshold: float = 0.5,
     vlm: dict[str, Any] | None = None,
+    max_refinements: int = 8,
 ) -> SteerResult:
     """Steer ``skeleton`` by ``preference``; the given skeleton is never modified.
 
@@ -196,6 +197,7 @@ def steer_skeleton(
         ltl_syntax: the formula's surface syntax: "auto", "standard" or "vlm".
         threshold: label-grounding majority threshold (see ``ground_labels``).
         vlm: keyword arguments of ``VLMTranslator`` (``base_url``, ``model``, ``api_key``, ...).
+        max_refinements: label grounding's extra splits for faithfulness (see ``ground_labels``).
 
     Raises:
         PreferenceError, GroundingError, TranslatorError, SteeringError: see ``errors.py``.
@@ -231,7 +233,9 @@ def steer_skeleton(
         timings["parse"] = 1e3 * (time.perf_counter() - t0)
         if resolved == "labels":
             t1 = time.perf_counter()
-            formula, base, grounding = ground_labels(formula, skeleton, threshold=threshold)
+            formula, base, grounding = ground_labels(
+                formula, skeleton, threshold=threshold, max_refinements=max_refinements
+            )
             timings["ground"] = 1e3 * (time.perf_counter() - t1)
     t1 = time.perf_counter()
     # Every symbol of the alphabet (a formula may name a cluster without a PMM edge) and of the PMM.
