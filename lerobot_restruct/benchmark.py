@@ -490,7 +490,7 @@ class Benchmark:
             jobs.append(TrainJob(task, "act", "act", list(self.s.act_args)))
             jobs.append(TrainJob(task, "diffusion", "diffusion", list(self.s.diffusion_args)))
             for pref in self.s.filtered_preferences:
-                if pref in self.prefs(task):
+                if pref in self.prefs(task) and (self.data_root(task) / "meta" / "info.json").is_file():
                     eps = self.filtered_episodes(task, pref)
                     jobs.append(TrainJob(task, f"act_filtered_{pref}", "act", list(self.s.act_args), episodes=eps))
         for task in self.ablation_tasks():
@@ -805,7 +805,6 @@ class Benchmark:
         """Compile time of each steered formula (over the skeleton's clusters) with builtin, Spot and MONA."""
         from lerobot_restruct.logic import compile_dfa, spot_available
         from lerobot_restruct.logic.mona import compile_dfa_mona, mona_available
-        from lerobot_restruct.skeleton import Skeleton
 
         rows = []
         for task in self.s.tasks:
@@ -815,10 +814,8 @@ class Benchmark:
                 if not info_path.is_file():
                     continue
                 info = _read_json(info_path)
-                sk = Skeleton.from_json(_read_json(Path(info["base_policy"]) / "config.json")["skeleton"])
-                letters = list(sk.pmm.alphabet)
-                # A refined skeleton (a split cluster) has letters the base lacks: use the DFA's alphabet.
-                letters = list(info.get("dfa", {}).get("alphabet") or letters)
+                # The DFA's own alphabet: the skeleton's clusters (after a refinement, the refined ones).
+                letters = list(info["dfa"]["alphabet"])
                 row: dict[str, Any] = {"task": task, "preference": pref, "formula": info["formula"],
                                        "letters": len(letters)}
                 backends: list[tuple[str, Callable[[], Any], bool]] = [
@@ -1209,10 +1206,21 @@ def _provenance(res: dict[str, Any], what: str = "") -> str:
             f"machine: {res['machine']}; commit {res['commit']}, {res['date']}.*")
 
 
+def _made_by(res: dict[str, Any]) -> str:
+    """The one-line provenance under each table."""
+    s = res["suite"]
+    return (f"*Made by `{res['command']}`; seeds {','.join(str(x) for x in s['eval_seeds'])} x "
+            f"{s['eval_episodes']} episodes; {s['steps']} training steps; machine: {res['machine']}.*")
+
+
 def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
     """The paper-style tables of a ``results.json``, as markdown (headings at level 3)."""
     s = res["suite"]
     out: list[str] = []
+
+    def table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+        return _table(header, rows) + "\n\n" + _made_by(res)
+
     out.append(
         "ReStruct against LeRobot's ACT and Diffusion Policy trained with `lerobot-train` on the same "
         "demonstrations and step budget. Baselines are steered by **reject filtering**, as the paper's "
@@ -1269,7 +1277,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                 r = _get(res, t, f"restruct__strict__{p}")
                 row += [_cell(r, "sr"), _cell(r, "srp")]
         rows.append(row)
-        out.append(_table(header, rows))
+        out.append(table(header, rows))
         out.append("The ACT retrain row is not in the paper: it is the LeRobot user's other option (retraining on "
                    "the demonstrations that satisfy the preference), with the same step budget; — where no "
                    "demonstration satisfies the preference or it was not run (only for "
@@ -1296,7 +1304,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                     cells.append(_cell(r, f"k_of_5.{k}/5", "—"))
             row.append(f"{params / 1e6:.3f}" if params else "—")
             rows.append(row + cells)
-        out.append(_table(header, rows))
+        out.append(table(header, rows))
         out.append("For the unsteered baselines k/5 is measured on their own rollouts: how far they get in the asked "
                    "order by chance (the demonstrations do random subsets of the skills in random orders).")
 
@@ -1315,7 +1323,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                 ran = t in s["ablation_tasks"] or "no_ac" not in key
                 row += [_cell(b, "sr"), _cell(r, "sr"), _cell(r, "srp")] if ran else ["—"] * 3
             rows.append(row)
-        out.append(_table(header, rows))
+        out.append(table(header, rows))
         out.append("w/o Replay: the product skeleton with the base action lists (`--replay none`); its Base SR is "
                    "ReStruct's (same unsteered policy). w/o Attention + Clamp: trained separately with "
                    "`--policy.use_attention_clamp=false` on ReStruct's skeleton (each list collapses to its mean); "
@@ -1334,7 +1342,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                     b, r = _get(res, t, f"{m}__base"), _get(res, t, f"{m}__strict__phi1")
                     row += [_cell(b, "sr"), _cell(r, "sr"), _cell(r, "srp")]
                 rows.append(row)
-            out.append(_table(header, rows))
+            out.append(table(header, rows))
             out.append("Each row is trained separately (`--policy.extraction.representative_min=K`), on 100 % of the "
                        "demonstrations; with fewer demonstrations than K all of them are representative.")
             out.append("### Appendix: demonstrations for the base policy (base-data ablation, phi1)")
@@ -1346,7 +1354,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                     b, r = _get(res, t, f"{m}__base"), _get(res, t, f"{m}__strict__phi1")
                     row += [_cell(b, "sr"), _cell(r, "sr"), _cell(r, "srp")]
                 rows.append(row)
-            out.append(_table(header, rows))
+            out.append(table(header, rows))
             out.append("The controller is trained on the first X % of the demonstrations (`--dataset.episodes`); "
                        "the skeleton is ReStruct's, extracted from all of them (`--policy.skeleton_path`).")
 
@@ -1365,7 +1373,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                    f"{res['device']}, torch threads 1). ACT and Diffusion act in chunks: their `select_action` "
                    "mostly pops a queue (the mean over calls is the amortised cost, the median is a queue pop), so a "
                    "full model call (empty queue) is shown too.")
-        out.append(_table(["Policy", "Batch", "What", "Mean ms", "Median ms", "p90 ms", "Params (M)"], rows))
+        out.append(table(["Policy", "Batch", "What", "Mean ms", "Median ms", "p90 ms", "Params (M)"], rows))
     rows = []
     for t in s["tasks"]:
         for p in _prefs(res, t):
@@ -1390,7 +1398,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                    f"and the whole `lerobot-restruct steer` call (load, steer, save, pictures), against "
                    f"`lerobot-train` of ACT on the demonstrations that satisfy the preference ({s['steps']} "
                    f"steps, batch {s['batch_size']}; wall time of the run, data loading and saving included).")
-        out.append(_table(["Task", "Pref", "Steer compute ms", "Steer CLI s", "ACT retrain s", "Demos kept",
+        out.append(table(["Task", "Pref", "Steer compute ms", "Steer CLI s", "ACT retrain s", "Demos kept",
                            "Retrain / steer"], rows))
     dfa = (res["timings"] or {}).get("dfa")
     if dfa and dfa["rows"]:
@@ -1402,7 +1410,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                          ms("spot_ms"), ms("mona_ms")])
         out.append(f"DFA compile time of each steered formula over the skeleton's clusters (median of "
                    f"{dfa['repeats']}; MONA through ltlf2dfa, a subprocess per formula).")
-        out.append(_table(["Task", "Pref", "Letters", "DFA states", "builtin ms", "Spot ms", "MONA ms"], rows))
+        out.append(table(["Task", "Pref", "Letters", "DFA states", "builtin ms", "Spot ms", "MONA ms"], rows))
 
     # Pictures
     pics = res.get("pictures") or {}
@@ -1437,7 +1445,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                          _pct(r["restruct_base_sr"]), _pct(r["baseline_base_sr"]), yn(r["base_sr_met"])])
         out.append("Issue targets: ReStruct's SRP at least 30 points above the best reject-filtering baseline's, "
                    "and its Base SR within 5 points of the best baseline's.")
-        out.append(_table(["Task", "Pref", "Best baseline", "ReStruct SRP", "Baseline SRP", "SRP +30",
+        out.append(table(["Task", "Pref", "Best baseline", "ReStruct SRP", "Baseline SRP", "SRP +30",
                            "ReStruct Base SR", "Baseline Base SR", "Base SR -5"], rows))
     return "\n\n".join(out) + "\n"
 
