@@ -297,3 +297,21 @@ def test_lerobot_generic_policy_checks() -> None:
     assert math.isclose(cfg.get_optimizer_preset().lr, cfg.optimizer_lr)
     with pytest.raises(ValueError, match="n_action_steps"):
         _config(sk, n_action_steps=2)
+
+
+TASKS = ["stack_cube", "peg_insert", "seq_push", "skill_chain", "avoid_strip", "can_sorting", "cone_cover"]
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_ready_configs_parse_as_lerobot_train_configs(task: str) -> None:
+    """configs/policy/<task>.json is what `lerobot-train --config_path=...` parses."""
+    import draccus
+    from lerobot.configs.train import TrainPipelineConfig
+
+    import lerobot_restruct  # noqa: F401  (registers the env types)
+
+    path = Path(__file__).parents[1] / "configs" / "policy" / f"{task}.json"
+    with draccus.config_type("json"):
+        cfg = draccus.parse(TrainPipelineConfig, str(path), args=[])
+    assert isinstance(cfg.policy, RestructConfig) and cfg.env.type == task
+    assert cfg.dataset.repo_id == f"local/{task}" and cfg.policy.skeleton is None
