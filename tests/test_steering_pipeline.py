@@ -211,3 +211,10 @@ def test_unsatisfiable_label_preference_names_the_preference() -> None:
     with pytest.raises(SteeringError, match="steering by 'G !red_on_green & G !blue_on_green'") as e:
         steer_skeleton(make_skeleton(), "G !red_on_green & G !blue_on_green")
     assert len(e.value.rejections) == 5  # every representative trajectory, with where it was rejected
+
+
+def test_a_formula_ast_is_accepted() -> None:
+    from lerobot_restruct.logic import Atom, Eventually
+
+    r = steer_skeleton(make_skeleton(), Eventually(Atom("red_on_green")))
+    assert r.syntax == "labels" and sorted(r.replay_result.accepted) == list(RED)

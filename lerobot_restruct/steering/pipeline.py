@@ -16,6 +16,7 @@ from typing import Any
 
 from lerobot_restruct.logic import (
     DFA,
+    Formula,
     LTLfParseError,
     UnknownPropositionError,
     atoms,
@@ -181,8 +182,8 @@ def steer_skeleton(
 
     Args:
         skeleton: the base skeleton.
-        preference: LTLf over clusters or task labels (either surface syntax), or natural
-            language (``syntax="natural"``).
+        preference: LTLf over clusters or task labels (either surface syntax, or a logic AST),
+            or natural language (``syntax="natural"``).
         syntax: what the preference's propositions are: "clusters", "labels", "natural", or
             "auto": clusters or labels, from its atoms; natural language only when a
             translator (or ``vlm``) is given and the text does not parse as a formula.
@@ -205,8 +206,10 @@ def steer_skeleton(
     _check_choice("syntax", syntax, SYNTAXES)
     _check_choice("replay", replay, REPLAY_MODES)
     _check_choice("ltl_syntax", ltl_syntax, LTL_SYNTAXES)
+    if isinstance(preference, Formula):  # an AST is printed and read back like any formula text
+        preference = to_string(preference)
     if not isinstance(preference, str) or not preference.strip():
-        raise PreferenceError(f"the preference must be a non-empty string, got {preference!r}")
+        raise PreferenceError(f"the preference must be a non-empty string or a formula, got {preference!r}")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     grounding = None
