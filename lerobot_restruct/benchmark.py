@@ -203,6 +203,14 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
 
 
+def _stale(output: Path, *inputs: Path) -> bool:
+    """Whether ``output`` is missing or older than one of the existing ``inputs`` (e.g. a retrained checkpoint)."""
+    if not output.exists():
+        return True
+    t = output.stat().st_mtime
+    return any(p.exists() and p.stat().st_mtime > t for p in inputs)
+
+
 def _read_json(path: Path) -> Any:
     return json.loads(path.read_text())
 
@@ -620,7 +628,7 @@ class Benchmark:
         for task, method, replay, pref in tqdm(jobs, desc="steer", unit="policy"):
             target = self.steered_dir(task, method, replay, pref)
             record = self.steer_record(task, method, replay, pref)
-            if record.is_file() and not self.o.fresh:
+            if not self.o.fresh and not _stale(record, self.ckpt(task, method) / "config.json"):
                 rec = _read_json(record)
                 if rec.get("unsteerable") or (target / "config.json").is_file():
                     continue
@@ -704,7 +712,10 @@ class Benchmark:
         from lerobot_restruct.evaluate import evaluate, load_policy
 
         jobs = self.eval_jobs()
-        todo = [j for j in jobs if self.o.fresh or not self.eval_path(j[0], j[1]).is_file()]
+        # Redo an evaluation whose checkpoint (or steering record) is newer than its result.
+        todo = [j for j in jobs if self.o.fresh or _stale(
+            self.eval_path(j[0], j[1]), *([Path(j[2]) / "config.json", Path(j[2]).parent / f"{Path(j[2]).name}.json"]
+                                          if j[2] is not None else []))]
         if len(todo) < len(jobs):
             _log(f"  eval: reusing {len(jobs) - len(todo)} finished evaluation(s)")
         cache: tuple[Path | None, Any] = (None, None)
@@ -744,10 +755,12 @@ class Benchmark:
     def stage_timings(self) -> None:
         path = self.out / "timings.json"
         data = _read_json(path) if path.is_file() and not self.o.fresh else {}
-        if "latency" not in data:
+        ckpts = [self.ckpt(self.s.tasks[0], m) / "config.json" for m in ("restruct", "act", "diffusion")]
+        if "latency" not in data or _stale(path, *ckpts):
             data["latency"] = self.latency()
             _write_json(path, data)
-        if "dfa" not in data:
+        records = [self.steer_record(t, "restruct", "strict", p) for t in self.s.tasks for p in self.prefs(t)]
+        if "dfa" not in data or _stale(path, *records):
             data["dfa"] = self.dfa_timings()
             _write_json(path, data)
 
@@ -866,7 +879,12 @@ class Benchmark:
             if info:
                 manifest.setdefault("episode_lengths", {})[task] = {"file": name, **info}
         tube = self.s.tube_task if self.s.tube_task in self.s.tasks else None
-        if tube and ("tubes" not in manifest or self.o.fresh):
+        inputs = []
+        if tube:
+            keys = ["act__base", "diffusion__base", "restruct__base"]
+            keys += [f"restruct__strict__{p}" for p in self.prefs(tube)]
+            inputs = [self.eval_path(tube, k) for k in keys]
+        if tube and ("tubes" not in manifest or self.o.fresh or _stale(manifest_path, *inputs)):
             info = self.deviation_tubes(tube, pics / f"{tube}_deviation_tubes.png")
             if info:
                 manifest["tubes"] = {"file": f"{tube}_deviation_tubes.png", **info}
