@@ -103,3 +103,16 @@ def test_output_aware_states_matter():
     cfg = ExtractionConfig(seed=0, action_consistent_states=False, rnn_epochs=4)
     sk = extract_skeleton(episodes, cfg, progress=False)
     assert len(minimize_structure(sk.pmm).states) < 8
+
+
+def test_dataset_recorded_mode_after_mode_still_branches():
+    """The PMM is built from episodes spread over the dataset, so sorting the demos by mode
+    (all b-first demos, then all c-first ones) still shows the L* loop both branches."""
+    machine = two_branch_machine()
+    episodes = generate_episodes(machine, 30, seed=2)
+    first_exit = [next(lab for lab in ep.labels if lab != frozenset({"sym:a"})) for ep in episodes]
+    order = sorted(range(30), key=lambda i: sorted(first_exit[i]))
+    sk = extract_skeleton([episodes[i] for i in order], ExtractionConfig(seed=0, rnn_epochs=4), progress=False)
+    mapping = _symbol_map(sk)
+    br = {mapping[s]: t for s, t in branching(sk.pmm).items()}
+    assert sorted(br) == ["b", "c"] and br["b"] != br["c"], str(sk.pmm)

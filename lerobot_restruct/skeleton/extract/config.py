@@ -65,8 +65,9 @@ class ExtractionConfig:
         max_rounds: at most this many closedness/counterexample rounds.
         clean_passes: the loop stops after this many consecutive equivalence passes without
             a counterexample (ENAP: two).
-        pmm_episodes: the number of (first) training episodes used to build the PMM; 0 = all.
-            Delta is then re-estimated by replaying all episodes.
+        pmm_episodes: the number of training episodes used to build the PMM (ENAP: the first 10;
+            here 10 evenly spaced over the dataset, so a dataset recorded mode after mode still
+            shows every mode); 0 = all. Delta is then re-estimated by replaying all episodes.
         merge_initial_run: the initial state absorbs the first run of symbols of each episode,
             so q0 is itself a self-looping phase rather than a one-step state before it.
         min_edge_count: edges traversed fewer times than this in the final replay are pruned

@@ -72,7 +72,7 @@ def extract_machine(
     config: ExtractionConfig,
     progress: bool = True,
 ) -> ExtractedMachine:
-    """Run the L*-style loop on the first ``config.pmm_episodes`` episodes, then replay all of them.
+    """Run the L*-style loop on ``config.pmm_episodes`` evenly spaced episodes, then replay all of them.
 
     Args:
         symbols: per episode ``(T,)`` symbol indices.
@@ -81,7 +81,9 @@ def extract_machine(
         config: tau, tolerance, rounds, merging and pruning settings.
     """
     n_build = len(symbols) if config.pmm_episodes <= 0 else min(config.pmm_episodes, len(symbols))
-    build = range(n_build)
+    # ENAP builds the PMM from the first 10 episodes; we take them evenly spaced over the dataset
+    # instead, so that a dataset recorded mode after mode still shows every mode to the L* loop.
+    build = [int(i) for i in np.unique(np.linspace(0, len(symbols) - 1, n_build).round().astype(np.int64))]
     center = np.concatenate([hidden[e] for e in build]).mean(0) if config.center_hidden else None
     units = [_unit(np.asarray(h, dtype=np.float64), center) for h in hidden]
     tau, tol = config.cosine_threshold, config.action_tolerance
