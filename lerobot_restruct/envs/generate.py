@@ -150,7 +150,8 @@ def _fast_episode_writes() -> Iterator[None]:
 def rollout_expert(spec: TaskSpec, env: Any, mode: str, seed: int, noise: float) -> dict[str, Any]:
     """One expert episode: per-step observations, actions and labels, and whether it succeeded.
 
-    The stored frame ``t`` pairs the observation and labels *before* action ``t``.
+    The stored frame ``t`` pairs the observation and labels *before* action ``t``; a successful
+    episode ends with one more frame, the goal state, paired with a hold action.
 
     An expert may define ``demo_outcome(info) -> bool | None`` for demonstrations whose goal is not the
     env's own success (e.g. ``skill_chain`` demos that do a subset of the skills): ``None`` while the demo
@@ -174,6 +175,14 @@ def rollout_expert(spec: TaskSpec, env: Any, mode: str, seed: int, noise: float)
             success = success or bool(info["is_success"])
         if terminated or truncated:
             break
+    if success and frames:
+        # The goal state itself (the observation after the last action) would otherwise never be a
+        # stored frame, so goal labels such as ``white_end_in_hole`` would never appear in the data
+        # and preferences over them could not be grounded. Store it once, with a hold action: no
+        # motion, the last grip command.
+        hold = np.zeros_like(np.asarray(frames[-1]["action"], dtype=np.float32))
+        hold[-1] = np.asarray(frames[-1]["action"], dtype=np.float32)[-1]
+        frames.append({"obs": obs, "labels": info["labels"], "action": hold})
     return {"frames": frames, "success": success, "final_labels": info["labels"]}
 
 
