@@ -45,6 +45,10 @@ class ExtractedMachine:
         rounds: closedness/equivalence rounds run; ``counterexamples``: prefixes added by them.
         representatives: number of leader-clustering representatives before merging.
         converged: whether the loop ended with clean passes (not at ``max_rounds``).
+        block_reps: per final state, the (centred, unit) hidden-state representatives it holds.
+        rep_paths: per build episode, the representative each hidden state was assigned to
+            (diagnostics: compare with a generating machine's states).
+        rep_block: per representative, the final state it opened as a run entry, or -1.
     """
 
     n_states: int
