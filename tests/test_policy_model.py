@@ -315,3 +315,18 @@ def test_ready_configs_parse_as_lerobot_train_configs(task: str) -> None:
         cfg = draccus.parse(TrainPipelineConfig, str(path), args=[])
     assert isinstance(cfg.policy, RestructConfig) and cfg.env.type == task
     assert cfg.dataset.repo_id == f"local/{task}" and cfg.policy.skeleton is None
+
+
+def test_image_inputs_go_through_the_cnn() -> None:
+    sk = make_skeleton()
+    cfg = _config(sk, image_channels=[4, 8], image_embed_dim=8, residual_init_scale=0.5)
+    cfg.input_features["observation.image"] = PolicyFeature(FeatureType.VISUAL, (3, 24, 24))
+    torch.manual_seed(0)
+    p = RestructPolicy(cfg).eval()
+    assert p.image_keys == ["observation.image"] and hasattr(p, "image_encoder")
+    obs = _obs(sk, ["b", "c"])
+    img = torch.rand(2, 3, 24, 24)
+    a1 = p.select_action({**obs, "observation.image": img})
+    p.reset()
+    a2 = p.select_action({**obs, "observation.image": torch.rand(2, 3, 24, 24)})
+    assert a1.shape == (2, ACTION_DIM) and not torch.equal(a1, a2)
