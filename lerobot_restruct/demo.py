@@ -128,15 +128,17 @@ def _tool(name: str) -> str:
 
 
 def evaluate_all(out: Path, ckpt: Path, steered: dict[str, Path], s: DemoSettings) -> list[dict]:
+    """Base against each preference (its SRP is what the unsteered policy gives), then each steered policy."""
     from lerobot_restruct.evaluate import evaluate
 
+    runs = [("base", ckpt, name) for name, _ in PREFERENCES] + [(name, path, name) for name, path in steered.items()]
     rows = []
-    runs = [("base", ckpt, None)] + [(name, path, name) for name, path in steered.items()]
-    for label, path, pref in runs:
-        # The base policy is judged against each preference too: SRP of the unsteered policy.
-        result = evaluate(str(path), TASK, pref or "phi1", s.eval_episodes, s.eval_seeds, progress=True)
-        rows.append({"policy": label, **{k: v for k, v in result.to_json().items() if k != "records"}})
-        print("  " + result.summary())
+    for run, path, pref in runs:
+        strip = out / "rollouts" / f"{run}_{pref}.png"
+        result = evaluate(str(path), TASK, pref, s.eval_episodes, s.eval_seeds, progress=True, strip_path=strip)
+        row = {k: v for k, v in result.to_json().items() if k != "records"}
+        rows.append({"run": run, "strip": str(strip), **row})
+        print(f"  {run:<5} " + result.summary(), flush=True)
     (out / "results.json").write_text(json.dumps(rows, indent=2))
     return rows
 
@@ -164,12 +166,20 @@ def main(argv: list[str] | None = None) -> int:
     steered = steer(out, ckpt, args.fresh)
     _stage(4, f"evaluate base, phi1, phi2 ({s.eval_episodes} episodes x seeds {list(s.eval_seeds)})")
     rows = evaluate_all(out, ckpt, steered, s)
-    print(f"\n{'policy':<8} {'preference':<10} {'SR':>7} {'SRP':>7}")
+    episodes = s.eval_episodes * len(s.eval_seeds)
+    print(f"\n{'policy':<14} {'judged on':<10} {'SR':>7} {'SRP':>7}", end="")
+    print(f"   ({episodes} episodes each, seeds {list(s.eval_seeds)})")
     for r in rows:
-        print(f"{r['policy']:<8} {r['preference'] or '-':<10} {100 * r['sr']:6.1f}% {100 * r['srp']:6.1f}%")
-    print(f"\ncheckpoints: {ckpt}  {'  '.join(str(v) for v in steered.values())}")
-    print(f"pictures:    {out / 'pictures'}")
-    print(f"results:     {out / 'results.json'}   ({time.perf_counter() - t0:.0f} s)")
+        name = "base" if r["run"] == "base" else f"steered {r['run']}"
+        print(f"{name:<14} {r['preference']:<10} {100 * r['sr']:6.1f}% {100 * r['srp']:6.1f}%")
+    print(f"\ncheckpoints:  base {ckpt}")
+    for name, path in steered.items():
+        print(f"              {name}   {path}")
+    print("skeletons:    before steering " + str(next(iter(steered.values())) / "base_skeleton.png"))
+    for name, path in steered.items():
+        print(f"              after {name}     {path / 'steered_skeleton.png'}  (DFA: {path / 'dfa.png'})")
+    print(f"rollouts:     {out / 'rollouts'}  (a strip of frames per policy and preference)")
+    print(f"results:      {out / 'results.json'}   ({time.perf_counter() - t0:.0f} s in all)")
     return 0
 
 

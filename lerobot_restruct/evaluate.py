@@ -135,8 +135,12 @@ def rollout(
     batch_size: int = 8,
     pixels: bool | None = None,
     progress: bool = True,
+    strip_path: str | Path | None = None,
 ) -> list[EpisodeRecord]:
-    """Run ``episodes_per_seed`` episodes for each seed, ``batch_size`` envs at a time."""
+    """Run ``episodes_per_seed`` episodes for each seed, ``batch_size`` envs at a time.
+
+    With ``strip_path``, the first episode is also drawn as a strip of frames (a PNG).
+    """
     import torch
     from lerobot.envs.utils import preprocess_observation
     from tqdm import tqdm
@@ -162,7 +166,10 @@ def rollout(
             length = [0] * len(chunk)
             policy.reset()
             max_steps = task.max_episode_steps
+            strip: list[np.ndarray] | None = [] if strip_path is not None and start == 0 else None
             for _ in range(max_steps):
+                if strip is not None and not done[0]:
+                    strip.append(envs[0].render())
                 if all(done):
                     break
                 batch_obs = {k: np.stack([o[k] for o in obs]) for k in obs[0]}
@@ -181,6 +188,8 @@ def rollout(
                     length[j] += 1
                     success[j] = success[j] or bool(info.get("is_success", False))
                     done[j] = bool(terminated or truncated)
+            if strip:
+                save_strip(strip, strip_path)
             for j, (seed, ep) in enumerate(chunk):
                 ok = formula is None or (bool(traces[j]) and satisfies(formula, traces[j]))
                 k = None
@@ -195,6 +204,18 @@ def rollout(
         for env in envs:
             env.close()
     return records
+
+
+def save_strip(frames: Sequence[np.ndarray], path: str | Path, count: int = 8) -> Path:
+    """``count`` evenly spaced frames of an episode side by side, as one PNG."""
+    from PIL import Image
+
+    idx = np.linspace(0, len(frames) - 1, num=min(count, len(frames))).round().astype(int)
+    strip = np.concatenate([frames[i] for i in idx], axis=1)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(strip).save(path)
+    return path
 
 
 def summarize(
@@ -253,6 +274,7 @@ def evaluate(
     device: str = "cpu",
     progress: bool = True,
     policy: Any = None,
+    strip_path: str | Path | None = None,
 ) -> EvalResult:
     """Evaluate a checkpoint (or an already loaded ``(policy, pre, post)`` triple) on ``task``."""
     from lerobot_restruct.envs import get_task
@@ -264,7 +286,10 @@ def evaluate(
     name, formula, order = resolve_preference(spec, preference)
     policy, pre, post = policy if policy is not None else load_policy(policy_path, device)
     t0 = time.perf_counter()
-    records = rollout(policy, pre, post, task, list(seeds), episodes, formula, order, batch_size, progress=progress)
+    records = rollout(
+        policy, pre, post, task, list(seeds), episodes, formula, order, batch_size, progress=progress,
+        strip_path=strip_path,
+    )
     return summarize(records, task, str(policy_path), name, formula, seeds, episodes, order, time.perf_counter() - t0)
 
 
@@ -283,6 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch_size", type=int, default=8, help="environments run side by side")
     p.add_argument("--device", default="cpu")
     p.add_argument("--output", default=None, help="write the result as JSON here")
+    p.add_argument("--strip", default=None, help="draw the first episode as a strip of frames (PNG) here")
     return p
 
 
@@ -295,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         result = evaluate(args.policy_path, args.task, args.preference, args.episodes, seeds, args.batch_size,
-                          args.device)
+                          args.device, strip_path=args.strip)
     except EvalError as e:
         print(f"lerobot-restruct eval: {e}", file=sys.stderr)
         return 2
