@@ -84,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--calls", type=int, default=2000)
     ap.add_argument("--chunk-calls", type=int, default=20, help="full model calls timed for ACT")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--diffusion-calls", type=int, default=4,
+                    help="Diffusion select_action calls (the first runs the full model: minutes on a busy CPU)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -132,21 +134,30 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(
             ("ACT (default)", "full model call", len(full), statistics.median(full), float(np.percentile(full, 90)))
         )
-        # Diffusion's full call (100 denoising steps of a ~250M-parameter UNet) takes minutes on a shared
-        # CPU, so it is timed over one chunk only: the first call runs the model, the next ones pop its queue.
-        n = diff.config.n_action_steps + 1
+        # Diffusion's full call (100 denoising steps of its default UNet) takes minutes on a shared CPU,
+        # so it is timed over a few calls only: the first runs the model, the next ones pop its queue.
+        _table_header(args)
+        for row in rows:
+            _table_row(*row)
+        n = args.diffusion_calls
         sel = _time(lambda: diff.select_action(obs()), n, diff.reset, 10**9, "Diffusion select_action")
         rows.append(("Diffusion (default)", "select_action", len(sel), statistics.median(sel),
                      float(np.percentile(sel, 90))))
         rows.append(("Diffusion (default)", "full model call", 1, sel[0], sel[0]))
+        for row in rows[-2:]:
+            _table_row(*row)
+    return 0
 
+
+def _table_header(args: argparse.Namespace) -> None:
     print(f"\nselect_action latency at batch 1, CPU, torch threads={args.threads}, state observations "
           f"({'checkpoint ' + args.policy_path if args.policy_path else 'synthetic skeleton: 5000 features'})")
     print(f"| {'policy':<20} | {'what':<16} | {'calls':>6} | {'median ms':>9} | {'p90 ms':>8} |")
-    print(f"|{'-' * 22}|{'-' * 18}|{'-' * 8}|{'-' * 11}|{'-' * 10}|")
-    for name, what, n, med, p90 in rows:
-        print(f"| {name:<20} | {what:<16} | {n:>6} | {med:>9.3f} | {p90:>8.3f} |")
-    return 0
+    print(f"|{'-' * 22}|{'-' * 18}|{'-' * 8}|{'-' * 11}|{'-' * 10}|", flush=True)
+
+
+def _table_row(name: str, what: str, n: int, med: float, p90: float) -> None:
+    print(f"| {name:<20} | {what:<16} | {n:>6} | {med:>9.3f} | {p90:>8.3f} |", flush=True)
 
 
 if __name__ == "__main__":

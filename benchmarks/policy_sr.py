@@ -94,28 +94,32 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--batch-size", type=int, default=10)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--preference", default=None,
+                    help="also report SRP of this named preference (with a base policy: the share of one mode)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     seeds = [int(s) for s in args.seeds.split(",")]
     rows = []
     for path in args.policy_path:
         t = time.perf_counter()
-        r = evaluate(path, args.task, episodes=args.episodes, seeds=seeds, batch_size=args.batch_size)
-        rows.append((f"restruct {path}", r.sr_per_seed, r.sr, r.episodes, time.perf_counter() - t))
+        r = evaluate(path, args.task, args.preference, episodes=args.episodes, seeds=seeds, batch_size=args.batch_size)
+        rows.append((f"restruct {path}", r.sr_per_seed, r.sr, r.srp, r.episodes, time.perf_counter() - t))
     if args.mlp_steps > 0 and args.dataset:
         t = time.perf_counter()
         mlp = train_mlp(args.dataset, args.mlp_steps)
         train_s = time.perf_counter() - t
-        r = evaluate("mlp-bc", args.task, episodes=args.episodes, seeds=seeds, batch_size=args.batch_size,
-                     policy=(mlp, _identity, _identity))
-        rows.append((f"MLP-BC ({args.mlp_steps} steps, {train_s:.0f} s)", r.sr_per_seed, r.sr, r.episodes,
+        r = evaluate("mlp-bc", args.task, args.preference, episodes=args.episodes, seeds=seeds,
+                     batch_size=args.batch_size, policy=(mlp, _identity, _identity))
+        rows.append((f"MLP-BC ({args.mlp_steps} steps, {train_s:.0f} s)", r.sr_per_seed, r.sr, r.srp, r.episodes,
                      time.perf_counter() - t))
     print(f"\nbase SR on {args.task}: {args.episodes} episodes x seeds {seeds}")
-    print(f"| {'policy':<60} | {'SR per seed':<24} | {'mean SR':>7} | {'episodes':>8} | {'wall s':>6} |")
-    print(f"|{'-' * 62}|{'-' * 26}|{'-' * 9}|{'-' * 10}|{'-' * 8}|")
-    for name, per_seed, sr, n, wall in rows:
+    pref = f"SRP {args.preference}" if args.preference else "SRP"
+    print(f"| {'policy':<60} | {'SR per seed':<24} | {'mean SR':>7} | {pref:>12} | {'episodes':>8} | {'wall s':>6} |")
+    print(f"|{'-' * 62}|{'-' * 26}|{'-' * 9}|{'-' * 14}|{'-' * 10}|{'-' * 8}|")
+    for name, per_seed, sr, srp, n, wall in rows:
         ps = ", ".join(f"{100 * s:.0f}%" for s in per_seed)
-        print(f"| {name[-60:]:<60} | {ps:<24} | {100 * sr:>6.1f}% | {n:>8} | {wall:>6.0f} |")
+        srp_s = f"{100 * srp:.1f}%" if args.preference else "-"
+        print(f"| {name[-60:]:<60} | {ps:<24} | {100 * sr:>6.1f}% | {srp_s:>12} | {n:>8} | {wall:>6.0f} |")
     return 0
 
 
