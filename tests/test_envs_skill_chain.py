@@ -16,6 +16,7 @@ from lerobot_restruct.envs.skill_chain import (
     SkillChainEnv,
     SkillChainExpert,
     ordered_formula,
+    phase_ordered_formula,
 )
 
 EPISODES_PER_MODE = 8  # 100 per mode in benchmarks/tasks37_bench.py
@@ -130,7 +131,8 @@ def test_preferences_are_two_full_orders() -> None:
     spec = get_task("skill_chain")
     for name in ("phi1", "phi2"):
         p = spec.preferences[name]
-        assert sorted(p.order) == sorted(SKILL_LABELS.values()) and p.formula == ordered_formula(p.order)
+        # The formula is over the skills' phase labels (groundable to clusters), the order over the skill labels.
+        assert sorted(p.order) == sorted(SKILL_LABELS.values()) and p.formula == phase_ordered_formula(p.order)
         assert p.text.count("then") == 4
     assert spec.preferences["phi1"].order != spec.preferences["phi2"].order
 

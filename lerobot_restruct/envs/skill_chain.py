@@ -85,6 +85,36 @@ def ordered_formula(order: Sequence[str]) -> str:
     return " & ".join(parts)
 
 
+SKILL_PHASES = dict(zip(SKILLS, PHASE_LABELS, strict=True))
+
+
+def phase_ordered_formula(order: Sequence[str]) -> str:
+    """LTLf formula "do these skills in this order" over the skills' transient phase labels.
+
+    For the phase labels ``a1 .. an`` of ``order`` (``turn_on_led`` -> ``at_led_button``):
+    ``(!a2 U a1) & (!a3 U a2) & ... & F(an)``: each skill's object is first worked at after the
+    previous one's, and all are. It is :func:`ordered_formula` with every persistent label
+    replaced by its skill's phase label, and means the same on the demonstrations: a persistent
+    label turns on during the first visit of its phase (the expert visits an object only to do
+    its skill), so the order of the onsets is the order of the first visits.
+
+    Why the preferences use it: steering grounds labels to clusters, and a persistent label
+    holds on every cluster the arm visits after the skill (30-50% of each cluster's frames on
+    40 demos), so no cluster grounds it, while each phase label is a cluster of its own
+    (79-90% of the cluster's frames with the robot-state alphabet; docs/steering.md).
+    The k/5 metric still reads the persistent labels (``OrderedPreference.order``).
+
+    Args:
+        order: skills (``turn_on_led``) or their persistent labels (``led_on``), at least one, no repeats.
+    """
+    by_label = {v: k for k, v in SKILL_LABELS.items()}
+    ordered_formula(order)  # the same checks and messages (empty, repeats, unknown skills)
+    phases = [SKILL_PHASES[by_label[skill_label(s)]] for s in order]
+    parts = [f"(!{b} U {a})" for a, b in zip(phases, phases[1:], strict=False)]
+    parts.append(f"F({phases[-1]})")
+    return " & ".join(parts)
+
+
 @dataclass(frozen=True)
 class OrderedPreference(Preference):
     """A preference that asks for a skill order; ``order`` lists the skills' labels (for the k/5 metric)."""
@@ -102,11 +132,13 @@ _TEXT = {
 
 
 def ordered_preference(name: str, order: Sequence[str]) -> OrderedPreference:
-    """A named preference for a skill order, with its formula, text and label order."""
+    """A named preference for a skill order: its formula (over phase labels, see
+    :func:`phase_ordered_formula`), text and persistent-label order (for the k/5 metric)."""
     skills = [s if s in SKILL_LABELS else {v: k for k, v in SKILL_LABELS.items()}[skill_label(s)] for s in order]
     text = ", then ".join(_TEXT[s] for s in skills)
     return OrderedPreference(
-        name=name, formula=ordered_formula(skills), text=text, mode=None, order=tuple(skill_label(s) for s in skills)
+        name=name, formula=phase_ordered_formula(skills), text=text, mode=None,
+        order=tuple(skill_label(s) for s in skills),
     )
 
 
@@ -391,5 +423,6 @@ SPEC = register_task(
     SkillChainEnv,
     skill_chain_expert,
     PREFERENCES,
-    extra={"skills": list(SKILLS), "skill_labels": dict(SKILL_LABELS), "ordered_formula": ordered_formula},
+    extra={"skills": list(SKILLS), "skill_labels": dict(SKILL_LABELS), "ordered_formula": ordered_formula,
+           "phase_ordered_formula": phase_ordered_formula, "skill_phases": dict(SKILL_PHASES)},
 )

@@ -6,10 +6,20 @@ from .errors import SteeringError
 from .pmm import PMM, ActionItem, Edge, SkeletonError, Trajectory, fill_action_lists
 from .product import product, product_state_name, split_product_state
 from .refine import assignment_from_representatives, member_rows, refine_cluster, subcluster_symbol
-from .replay import REPLAY_MODES, Rejection, ReplayResult, product_without_replay, replay
+from .replay import (
+    JOIN_MODES,
+    REPLAY_MODES,
+    Rejection,
+    ReplayResult,
+    phase_name,
+    phase_quotient,
+    product_without_replay,
+    replay,
+)
 from .skeleton import Skeleton
 
 __all__ = [
+    "JOIN_MODES",
     "NOISE_SYMBOL",
     "PMM",
     "REPLAY_MODES",
@@ -29,6 +39,8 @@ __all__ = [
     "dfa_picture",
     "fill_action_lists",
     "member_rows",
+    "phase_name",
+    "phase_quotient",
     "pmm_to_dot",
     "product",
     "product_state_name",

@@ -36,12 +36,49 @@ demonstrated *segments* across product states:
   They rebuild the action lists (each kept edge gets every demonstrated action of its
   PMM edge) and the traversal counts. Segments need not start at the initial state,
   which ``meta["steering"][-1]["trajectories"] == "segments"`` records.
-* Limits: segments are stitched only at shared PMM states, so a preference that needs a
-  jump between two different states (say extraction kept separate "holding red" and
-  "holding blue" states and the preference wants the red can carried along the blue
-  can's path) still raises ``SteeringError``. Every surviving product copy of an edge
-  carries the full demonstrated action list, so the steered skeleton grows with the
-  number of live DFA states (the segments too).
+* Limits of this *state join*: segments are stitched only at shared PMM states, so a
+  preference that needs a jump between two different states still raises
+  ``SteeringError`` when only the state join is allowed. Every surviving product copy of
+  an edge carries the full demonstrated action list, so the steered skeleton grows with
+  the number of live DFA states (the segments too).
+
+The *phase join* (``join="phase"``) stitches where the *observation* matches instead. ENAP's
+history RNN makes states history-dependent: two demos doing the same skill after different
+skills pass through different PMM states of the same self-looping phase, so demos of
+different skill orders never share a state and the state join cannot chain their skills.
+The paper's picture for CALVIN is a fully connected skill graph that the DFA cuts into a
+chain; the phase quotient builds that graph from the demonstrations:
+
+* ``phase_quotient(skeleton)``: every step of a representative trajectory is in the phase
+  of the last symbol it read (``"in_c3"``; ``"start"`` before its first symbol, when it
+  starts in the initial PMM state), which identifies the history-dependent copies of one
+  ENAP phase (a state entered on ``c3`` and self-looping on ``c3``). The quotient PMM has one
+  state per phase and an edge ``in_a --b--> in_b`` for every demonstrated step from phase
+  ``a`` reading ``b`` over an existing PMM edge (probabilities from the step counts). It is
+  deterministic: a phase's successor on ``b`` is ``in_b``, which is what the policy's tracker
+  follows at inference (1-NN symbol among those with an edge, then the successor).
+* The product of the quotient with the DFA is cut to its stitched, co-reachable part as in
+  the state join (targets: accepting DFA states in the phase where some demonstration
+  ended). Then each demonstrated step contributes its action to the product edge it runs
+  on only if it is *useful* there: its product edge is kept and, run on from there, the
+  demonstration leaves the current product state along kept edges (or ends in a target).
+  A step of the shared "travel" phase that heads for a skill the DFA forbids next is
+  therefore not in that product state's action list; the controller only attends over
+  actions that demonstrably lead on towards acceptance. Edges left without a useful step
+  are pruned and the cut repeated until nothing changes (a fixpoint: every kept state is
+  reachable and co-reachable, every kept edge has demonstrated actions).
+* The kept trajectories are the maximal runs of useful steps (cut where two runs meet in
+  one product state), relabelled with the steered states; ``fill_action_lists`` of them
+  gives exactly the action lists. ``meta["steering"][-1]["join"]`` records the join.
+* ``join="auto"`` (default of compositional mode) uses the state join when it stitches a
+  plan and the phase join otherwise: the state join is finer (it keeps what the history
+  RNN tells apart), the phase join reaches the plans it cannot.
+* Limits of the phase join: it is only as good as the alphabet. Phases are clusters; if one
+  cluster spans two skills, the DFA over clusters cannot tell them apart (see
+  ``docs/steering.md`` on skill_chain, where the robot state alone separates the skills).
+  Identifying states by phase forgets history the demonstrations conditioned on, so a
+  stitched plan may chain two segments that no demo chained (that is the point), and the
+  controller must act from the observation in the phase.
 
 ``product_without_replay`` is the paper's "w/o Replay" ablation: the product alone,
 keeping the base action lists (including the actions of preference-violating demos).
@@ -67,6 +104,10 @@ from .skeleton import Skeleton
 
 ReplayMode = Literal["strict", "compositional"]
 REPLAY_MODES: tuple[str, ...] = ("strict", "compositional")
+JoinMode = Literal["auto", "state", "phase"]
+JOIN_MODES: tuple[str, ...] = ("auto", "state", "phase")
+START_PHASE = "start"
+PHASE_PREFIX = "in_"
 MAX_LISTED_REJECTIONS = 12  # longer lists make SteeringError messages unreadable
 
 ProductNode = tuple[str, int]
@@ -129,6 +170,8 @@ class ReplayResult:
         product_edges: number of product edges before pruning.
         mode: ``"strict"``, ``"compositional"`` or ``"without_replay"``.
         segments: number of trajectories stored in the steered skeleton.
+        join: for compositional mode, where segments were joined: ``"state"`` (shared PMM
+            states) or ``"phase"`` (shared observation phases, see ``phase_quotient``); else ``""``.
     """
 
     skeleton: Skeleton
@@ -140,13 +183,15 @@ class ReplayResult:
     product_edges: int = 0
     mode: str = "strict"
     segments: int = 0
+    join: str = ""
 
     def summary(self) -> str:
         """One line for logs and CLIs."""
         pmm = self.skeleton.pmm
         if self.mode == "compositional":
+            how = " (joined at observation phases)" if self.join == "phase" else ""
             head = (
-                f"compositional replay: {self.segments} segments from {len(self.accepted)} trajectories "
+                f"compositional replay: {self.segments} segments from {len(self.accepted)} trajectories{how} "
                 f"({len(self.rejected)} rejected as whole trajectories)"
             )
         elif self.mode == "without_replay":
@@ -336,8 +381,9 @@ def _no_success_message(dfa: DFA, rejected: list[Rejection], n: int, mode: str) 
     hint = (
         "try mode='compositional' (reuses demonstrated segments), a weaker preference, or refining the alphabet"
         if mode == "strict"
-        else "the demonstrations never perform the steps the preference needs (segments are stitched only at "
-        "shared skeleton states); weaken the preference or refine the alphabet"
+        else "the demonstrations never perform the steps the preference needs (segments are stitched at "
+        "shared skeleton states, and with join='phase' or 'auto' also at shared observation phases); weaken "
+        "the preference, refine the alphabet, or record demonstrations of the missing steps"
     )
     if n == 0:
         return f"the skeleton has no representative trajectory to replay, so no preference can be grounded; {hint}"
@@ -347,7 +393,7 @@ def _no_success_message(dfa: DFA, rejected: list[Rejection], n: int, mode: str) 
 # -- public API --------------------------------------------------------------------
 
 
-def replay(skeleton: Skeleton, dfa: DFA, mode: ReplayMode = "strict") -> ReplayResult:
+def replay(skeleton: Skeleton, dfa: DFA, mode: ReplayMode = "strict", join: JoinMode = "auto") -> ReplayResult:
     """Steer ``skeleton`` by ``dfa``: product, trajectory replay, pruning (section 3.2).
 
     Args:
@@ -355,6 +401,9 @@ def replay(skeleton: Skeleton, dfa: DFA, mode: ReplayMode = "strict") -> ReplayR
         dfa: the preference automaton; its alphabet must contain every PMM symbol.
         mode: ``"strict"`` (the paper's replay, default) or ``"compositional"`` (stitches
             demonstrated segments across product states; see the module docstring).
+        join: compositional mode only: ``"state"`` (join segments at shared PMM states),
+            ``"phase"`` (at shared observation phases, see ``phase_quotient``) or ``"auto"``
+            (the state join if it stitches a plan, else the phase join). Strict mode ignores it.
 
     Returns:
         A ``ReplayResult`` whose ``skeleton`` is the steered skeleton.
@@ -367,6 +416,8 @@ def replay(skeleton: Skeleton, dfa: DFA, mode: ReplayMode = "strict") -> ReplayR
     """
     if mode not in REPLAY_MODES:
         raise ValueError(f"replay mode {mode!r} is not one of {list(REPLAY_MODES)}")
+    if join not in JOIN_MODES:
+        raise ValueError(f"replay join {join!r} is not one of {list(JOIN_MODES)}")
     pmm = skeleton.pmm
     live = dfa.live_states()
     order, pedges = product_graph(pmm, dfa, live)
@@ -385,7 +436,15 @@ def replay(skeleton: Skeleton, dfa: DFA, mode: ReplayMode = "strict") -> ReplayR
 
     if mode == "strict":
         return _strict(skeleton, dfa, order, pedges, runs, rejected)
-    return _compositional(skeleton, dfa, live, letter, rejected, len(order), len(pedges))
+    if join == "phase":
+        return _phase_compositional(skeleton, dfa, live, letter, rejected)
+    try:
+        return _compositional(skeleton, dfa, live, letter, rejected, len(order), len(pedges))
+    except SteeringError:
+        if join == "state":
+            raise
+    # The state join found no plan: the history-dependent states of different demos never meet.
+    return _phase_compositional(skeleton, dfa, live, letter, rejected)
 
 
 def _strict(
@@ -499,6 +558,7 @@ def _compositional(
         e.actions = list(steps[kept_names[e.key]])
     accepted = sorted({seg.episode for seg in segments})
     record = _record(dfa, "compositional", pmm, n_prod, n_prod_edges, accepted, rejected, len(pruned), "segments")
+    record["join"] = "state"
     return ReplayResult(
         skeleton=_steered_skeleton(skeleton, pmm, segments, record),
         accepted=accepted,
@@ -509,6 +569,7 @@ def _compositional(
         product_edges=n_prod_edges,
         mode="compositional",
         segments=len(segments),
+        join="state",
     )
 
 
@@ -554,6 +615,251 @@ def _segments(
     for t0, path in active.values():
         emit(t0, path)
     return out
+
+
+# -- the phase join ------------------------------------------------------------------
+
+
+def phase_name(symbol: str) -> str:
+    """The phase quotient's state "the last symbol read was ``symbol``": ``"in_c3"``."""
+    return f"{PHASE_PREFIX}{symbol}"
+
+
+def _phase_path(traj: Trajectory, initial: str) -> list[str]:
+    """The phase of every step of ``traj`` (``len(traj) + 1`` entries, like ``traj.states``)."""
+    if traj.states[0] == initial or not traj.symbols:
+        first = START_PHASE
+    else:  # a segment starting mid-task: it is already in the phase of the symbol it reads
+        first = phase_name(traj.symbols[0])
+    return [first] + [phase_name(sym) for sym in traj.symbols]
+
+
+def _quotient_parts(skeleton: Skeleton) -> tuple[PMM, list[list[str]], list[list[bool]]]:
+    """The phase-quotient PMM (without action lists), each trajectory's phase path, and which steps are usable.
+
+    A step is usable if it runs over an edge of the base PMM (a step over a missing edge is no usable
+    segment, as in the state join).
+    """
+    base = skeleton.pmm
+    keys = {e.key for e in base.edges}
+    counts: Counter[tuple[str, str, str]] = Counter()
+    paths: list[list[str]] = []
+    usable: list[list[bool]] = []
+    ends: set[str] = set()
+    for tr in skeleton.trajectories:
+        path = _phase_path(tr, base.initial)
+        ok = [(tr.states[t], sym, tr.states[t + 1]) in keys for t, sym in enumerate(tr.symbols)]
+        for t, sym in enumerate(tr.symbols):
+            if ok[t]:
+                counts[(path[t], sym, path[t + 1])] += 1
+        if base.accepting is None or tr.states[-1] in base.accepting:
+            ends.add(path[-1])
+        paths.append(path)
+        usable.append(ok)
+    names = [START_PHASE] + [phase_name(a) for a in base.alphabet]
+    totals: Counter[tuple[str, str]] = Counter()
+    for (src, sym, _), n in counts.items():
+        totals[(src, sym)] += n
+    edges = [Edge(src, sym, dst, n / totals[(src, sym)], []) for (src, sym, dst), n in sorted(
+        counts.items(), key=lambda kv: (names.index(kv[0][0]), kv[0][1]))]
+    accepting = None if base.accepting is None else [n for n in names if n in ends]
+    return PMM(names, list(base.alphabet), START_PHASE, edges, accepting), paths, usable
+
+
+def phase_quotient(skeleton: Skeleton) -> Skeleton:
+    """The phase quotient of ``skeleton``: its states identified by the observation phase they are in.
+
+    See the module docstring. The result is a new, valid skeleton: the PMM has the states
+    ``"start"`` and ``"in_<symbol>"`` (for every symbol of the alphabet), one edge per demonstrated
+    phase step (over an existing PMM edge) with probabilities from the step counts and the
+    demonstrated actions as action lists; the trajectories are copies of the representative
+    ones with phase paths as states (a step over a missing base edge stays in its trajectory but
+    gives no edge). Alphabet, label table, feature keys and meta are copied. The input is not modified.
+    """
+    pmm, paths, usable = _quotient_parts(skeleton)
+    trajs = [_with_states(_own_copy(tr), path) for tr, path in zip(skeleton.trajectories, paths, strict=True)]
+    by_key = {e.key: e for e in pmm.edges}
+    for tr, ok in zip(trajs, usable, strict=True):
+        for t, sym in enumerate(tr.symbols):
+            if ok[t]:
+                by_key[(tr.states[t], sym, tr.states[t + 1])].actions.append(tr.action_item(t))
+    meta = copy.deepcopy(skeleton.meta)
+    meta["phase_quotient"] = {"base_states": len(skeleton.pmm.states), "phases": len(pmm.states)}
+    return Skeleton(pmm, _copy_alphabet(skeleton.alphabet), trajs,
+                    {k: dict(v) for k, v in skeleton.label_table.items()}, list(skeleton.feature_keys), meta)
+
+
+def _with_states(traj: Trajectory, states: list[str]) -> Trajectory:
+    """``traj`` (rows shared) with another state path."""
+    return Trajectory(traj.episode, traj.symbols, states, traj.actions, traj.frames, traj.features, traj.labels)
+
+
+def _reachable(start: ProductNode, keys: set[ProductKey]) -> set[ProductNode]:
+    succ: dict[ProductNode, list[ProductNode]] = {}
+    for a, _, b in keys:
+        succ.setdefault(a, []).append(b)
+    seen = {start}
+    queue = deque([start])
+    while queue:
+        for b in succ.get(queue.popleft(), ()):
+            if b not in seen:
+                seen.add(b)
+                queue.append(b)
+    return seen
+
+
+def _coreachable(targets: set[ProductNode], keys: set[ProductKey]) -> set[ProductNode]:
+    preds: dict[ProductNode, list[ProductNode]] = {}
+    for a, _, b in keys:
+        preds.setdefault(b, []).append(a)
+    seen = set(targets)
+    queue = deque(targets)
+    while queue:
+        for a in preds.get(queue.popleft(), ()):
+            if a not in seen:
+                seen.add(a)
+                queue.append(a)
+    return seen
+
+
+def _useful_steps(
+    trajs: list[Trajectory],
+    paths: list[list[str]],
+    usable: list[list[bool]],
+    kept: set[ProductKey],
+    targets: set[ProductNode],
+    dfa: DFA,
+    letter: dict[str, int],
+    live: frozenset[int],
+) -> list[list[dict[int, ProductKey]]]:
+    """For each trajectory and step, the DFA states ``s`` from which the step is useful, with its product edge.
+
+    Useful (module docstring): the step's product edge from ``(phase, s)`` is kept, and the demonstration,
+    run on from there, leaves the product state along kept edges or ends in a target. One backward pass
+    per trajectory over all live DFA states.
+    """
+    trans = dfa.transitions
+    out: list[list[dict[int, ProductKey]]] = []
+    for tr, path, ok in zip(trajs, paths, usable, strict=True):
+        n = len(tr.symbols)
+        nxt = {s: (path[n], s) in targets for s in live}
+        rows: list[dict[int, ProductKey]] = [{} for _ in range(n)]
+        for t in range(n - 1, -1, -1):
+            sym = tr.symbols[t]
+            cur = dict.fromkeys(live, False)
+            if ok[t]:
+                a, b, row = path[t], path[t + 1], rows[t]
+                for s in live:
+                    s2 = trans[s][letter[sym]]
+                    key = ((a, s), sym, (b, s2))
+                    if key in kept and ((a, s) != (b, s2) or nxt.get(s2, False)):
+                        cur[s] = True
+                        row[s] = key
+            nxt = cur
+        out.append(rows)
+    return out
+
+
+def _useful_segments(traj: Trajectory, rows: list[dict[int, ProductKey]]) -> list[Trajectory]:
+    """The maximal runs of useful steps of ``traj`` (its states: phases), cut where two runs meet."""
+    active: dict[int, tuple[int, list[int]]] = {}
+    out: list[Trajectory] = []
+
+    def emit(t0: int, path: list[int]) -> None:
+        if len(path) > 1:
+            out.append(_relabel(traj, path, t0, t0 + len(path) - 1))
+
+    for t, row in enumerate(rows):
+        for s in row:
+            if s not in active:
+                active[s] = (t, [s])
+        nxt: dict[int, tuple[int, list[int]]] = {}
+        for s, (t0, path) in active.items():
+            key = row.get(s)
+            if key is None:
+                emit(t0, path)
+                continue
+            s2 = key[2][1]
+            path.append(s2)
+            if s2 in nxt:
+                emit(t0, path)
+            else:
+                nxt[s2] = (t0, path)
+        active = nxt
+    for t0, path in active.values():
+        emit(t0, path)
+    return out
+
+
+def _phase_compositional(
+    skeleton: Skeleton,
+    dfa: DFA,
+    live: frozenset[int],
+    letter: dict[str, int],
+    rejected: list[Rejection],
+) -> ReplayResult:
+    """Compositional replay with the phase join (module docstring)."""
+    base = skeleton.pmm
+    trajs = skeleton.trajectories
+    qpmm, paths, usable = _quotient_parts(skeleton)
+    order, qedges = product_graph(qpmm, dfa, live)
+    ends = {p[-1] for p, tr in zip(paths, trajs, strict=True) if base.accepting is None or tr.states[-1] in
+            set(base.accepting)}
+    start = order[0]
+    kept: set[ProductKey] = {(a, sym, b) for a, sym, b, _ in qedges}
+    # Fixpoint: cut to the reachable, co-reachable part; keep the edges with a useful step; repeat.
+    while True:
+        reach = _reachable(start, kept)
+        targets = {n for n in reach if n[1] in dfa.accepting and n[0] in ends}
+        alive = reach & _coreachable(targets, {k for k in kept if k[0] in reach})
+        if start not in alive:
+            raise SteeringError(_no_success_message(dfa, rejected, len(trajs), "compositional"), rejected)
+        cut = {k for k in kept if k[0] in alive and k[2] in alive}
+        useful = _useful_steps(trajs, paths, usable, cut, targets & alive, dfa, letter, live)
+        used = {key for rows in useful for row in rows for key in row.values()}
+        if used == kept:
+            break
+        kept = used
+
+    qtrajs = [_with_states(_own_copy(tr), p) for tr, p in zip(trajs, paths, strict=True)]
+    steps: dict[tuple[str, str, str], list[ActionItem]] = {}
+    names: dict[ProductKey, tuple[str, str, str]] = {}
+    for tr, rows in zip(qtrajs, useful, strict=True):
+        feats = tr.features
+        for t, row in enumerate(rows):
+            if not row:
+                continue
+            item = ActionItem(tr.actions[t], tr.episode, tr.frames[t], None if feats is None else feats[t])
+            for key in row.values():
+                name = names.get(key)
+                if name is None:
+                    name = names[key] = (product_state_name(*key[0]), key[1], product_state_name(*key[2]))
+                steps.setdefault(name, []).append(item)
+    segments = [seg for tr, rows in zip(qtrajs, useful, strict=True) for seg in _useful_segments(tr, rows)]
+    counts: Counter[tuple[str, str, str]] = Counter({k: len(v) for k, v in steps.items()})
+    all_keys = [(product_state_name(*a), sym, product_state_name(*b)) for a, sym, b, _ in qedges]
+    kept_names = set(names.values())
+    kept_list = [k for k in all_keys if k in kept_names]
+    pruned = [k for k in all_keys if k not in kept_names]
+    pmm = _steered_pmm(qpmm, dfa, order, kept_list, counts)
+    for e in pmm.edges:
+        e.actions = steps[e.key]
+    accepted = sorted({seg.episode for seg in segments})
+    record = _record(dfa, "compositional", pmm, len(order), len(qedges), accepted, rejected, len(pruned), "segments")
+    record["join"] = "phase"
+    record["phases"] = len(qpmm.states)
+    return ReplayResult(
+        skeleton=_steered_skeleton(skeleton, pmm, segments, record),
+        accepted=accepted,
+        rejected=rejected,
+        pruned_edges=pruned,
+        dfa_states=dfa.num_states,
+        product_states=len(order),
+        product_edges=len(qedges),
+        mode="compositional",
+        segments=len(segments),
+        join="phase",
+    )
 
 
 def product_without_replay(skeleton: Skeleton, dfa: DFA) -> ReplayResult:

@@ -21,6 +21,12 @@ class ExtractionConfig:
         feature_type: ``"state"`` (z-scored ``observation.state`` + ``observation.environment_state``)
             or ``"image"`` (bottleneck of a conv autoencoder trained on the dataset's own frames).
         std_floor: smallest per-dimension std used by the z-score, so constant dims do not divide by 0.
+        state_keys: comma-separated observation keys concatenated into the state feature, e.g.
+            ``"observation.state"``; empty (default): ``observation.state`` and
+            ``observation.environment_state``, those the dataset has. Task-specific: on ``skill_chain``
+            the persistent bits of the environment state (lights on, block rotated, ...) fragment
+            HDBSCAN's density into mostly noise, while the robot state alone separates the five skills'
+            phases (measured; see docs/steering.md).
 
     Alphabet (HDBSCAN, ENAP's defaults):
         min_cluster_size_fraction, min_cluster_size_floor: ``min_cluster_size =
@@ -93,6 +99,7 @@ class ExtractionConfig:
 
     feature_type: str = "state"
     std_floor: float = 1e-6
+    state_keys: str = ""
 
     min_cluster_size_fraction: float = 0.035
     min_cluster_size_floor: int = 10
@@ -172,6 +179,11 @@ class ExtractionConfig:
         if 0 < self.max_cluster_points < self.min_cluster_size_floor:
             raise ValueError("extraction.max_cluster_points must be 0 (no cap) or >= min_cluster_size_floor")
         return self
+
+    def state_key_list(self) -> list[str] | None:
+        """``state_keys`` as a list, or ``None`` for the default keys."""
+        keys = [k.strip() for k in self.state_keys.split(",") if k.strip()]
+        return keys or None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict of the settings (for ``Skeleton.meta``)."""

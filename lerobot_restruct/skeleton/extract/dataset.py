@@ -37,6 +37,7 @@ def load_dataset_episodes(
     root: str | Path,
     episodes: Sequence[int] | None = None,
     with_images: bool = False,
+    state_keys: Sequence[str] | None = None,
 ) -> tuple[list[EpisodeArrays], list[str], list[str]]:
     """Read a LeRobotDataset v3 folder into per-episode arrays.
 
@@ -44,6 +45,7 @@ def load_dataset_episodes(
         root: the dataset root (holding ``meta/info.json`` and ``data/``).
         episodes: episode indices to read (default all).
         with_images: also decode the camera frames (for image features).
+        state_keys: the observation keys to concatenate (in this order) instead of the default ones.
 
     Returns:
         ``(episodes, feature_keys, label_names)``: ``feature_keys`` are the state keys found
@@ -61,6 +63,14 @@ def load_dataset_episodes(
     info = json.loads(info_path.read_text())
     feats: dict = info.get("features", {})
     keys = [k for k in DEFAULT_FEATURE_KEYS if k in feats]
+    if state_keys is not None:
+        missing = [k for k in state_keys if k not in feats]
+        if missing or not state_keys:
+            raise SkeletonError(
+                f"{root}: the state keys {list(state_keys)} are not all features of the dataset (missing: {missing}; "
+                f"features: {sorted(feats)}); fix extraction.state_keys"
+            )
+        keys = list(state_keys)
     if not keys and not with_images:
         raise SkeletonError(
             f"{root}: the dataset has neither 'observation.state' nor 'observation.environment_state' "
@@ -157,7 +167,9 @@ def extract_from_dataset(
         progress: show progress bars.
     """
     config = (config or ExtractionConfig()).validate()
-    eps, keys, label_names = load_dataset_episodes(root, episodes, with_images=config.feature_type == "image")
+    eps, keys, label_names = load_dataset_episodes(
+        root, episodes, with_images=config.feature_type == "image", state_keys=config.state_key_list()
+    )
     dataset = {"root": str(Path(root).expanduser().resolve()), "repo_id": repo_id, "episodes": len(eps)}
     feature_keys = keys
     if config.feature_type == "image":
