@@ -989,7 +989,11 @@ class Benchmark:
         for task, key, *_ in self.eval_jobs():
             r = self.result(task, key)
             if r is not None:
+                recs = r.get("records") or []
                 r = {k: v for k, v in r.items() if k != "records"}
+                # A fixed scene and a deterministic policy repeat the very same rollout: say so in the report.
+                r["identical_rollouts"] = len({(e["success"], e["satisfied"], e["length"]) for e in recs}) <= 1 \
+                    if len(recs) > 1 else None
             evals.setdefault(task, {})[key] = r
         train = {}
         for job in self.train_jobs():
@@ -1296,6 +1300,15 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                 row += [_cell(r, "sr"), _cell(r, "srp")]
         rows.append(row)
         out.append(table(header, rows))
+        same = []
+        for t in t1:
+            evs = [r for r in (res["eval"].get(t) or {}).values() if r and r.get("identical_rollouts") is not None]
+            n_same = sum(bool(r["identical_rollouts"]) for r in evs)
+            if n_same:
+                same.append(f"{t}: {n_same} of {len(evs)}")
+        if same:
+            out.append("Evaluations in which every rollout was the same (same outcome and length; a fixed scene and "
+                       "a deterministic policy, so the cell can only read 0 or 100): " + "; ".join(same) + ".")
         out.append("The ACT retrain row is not in the paper: it is the LeRobot user's other option (retraining on "
                    "the demonstrations that satisfy the preference), with the same step budget; — where no "
                    "demonstration satisfies the preference or it was not run (only for "
