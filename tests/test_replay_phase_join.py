@@ -124,10 +124,11 @@ def test_phase_join_stitches_what_the_state_join_cannot() -> None:
     # The plan a -> b -> c exists: a from demo 0 (or 2), b from demo 0 (or 1), c from demo 1 (or 2).
     keys = {e.key for e in pmm.edges}
     assert ("in_x|s1", "b", "in_b|s2") in keys and ("in_x|s2", "c", "in_c|s4") in keys
-    # Useful steps only: from "a seen" (s1) the travel step of demo 1 that heads for c (dead) is not
-    # listed; those of demo 0 (heading for b) and demo 2 (heading for a again, still live) are.
+    # Useful steps only: from "a seen" (s1) the travel step of demo 0 heads for b (DFA progress) and is
+    # listed; those of demo 1 (heading for c: dead) and demo 2 (heading for a again, then the demo ends
+    # without progress) are not.
     [travel] = [e for e in pmm.edges if e.key == ("in_x|s1", "x", "in_x|s1")]
-    assert {(a.episode, a.frame) for a in travel.actions} == {(0, 4), (2, 4)}
+    assert {(a.episode, a.frame) for a in travel.actions} == {(0, 4)}
     # The kept segments are exactly the action lists, and every step of theirs is an edge.
     for seg in r.skeleton.trajectories:
         for t, sym in enumerate(seg.symbols):

@@ -60,11 +60,16 @@ chain; the phase quotient builds that graph from the demonstrations:
 * The product of the quotient with the DFA is cut to its stitched, co-reachable part as in
   the state join (targets: accepting DFA states in the phase where some demonstration
   ended). Then each demonstrated step contributes its action to the product edge it runs
-  on only if it is *useful* there: its product edge is kept and, run on from there, the
-  demonstration leaves the current product state along kept edges (or ends in a target).
-  A step of the shared "travel" phase that heads for a skill the DFA forbids next is
-  therefore not in that product state's action list; the controller only attends over
-  actions that demonstrably lead on towards acceptance. Edges left without a useful step
+  on only if it is *useful* there. A step is *progressing* from DFA state ``s`` if its
+  product edge is kept and the demonstration, run on from there along kept edges, advances
+  the DFA (makes progress on the preference) or ends in a target; it is *connecting* if
+  the run at least leaves the product state along kept edges. An edge's action list holds
+  its progressing steps, or its connecting steps where it has no progressing one (e.g. the
+  first steps from the start, which every demo takes towards its own first skill). A step
+  of the shared "travel" phase that heads for a skill the DFA forbids next is therefore
+  not in that product state's list when another demonstration travels on to the allowed
+  skill, even when it passes through other phases (noise) on the way: the controller
+  attends over actions that demonstrably lead on towards acceptance. Edges left without a useful step
   are pruned and the cut repeated until nothing changes (a fixpoint: every kept state is
   reachable and co-reachable, every kept edge has demonstrated actions).
 * The kept trajectories are the maximal runs of useful steps (cut where two runs meet in
@@ -731,33 +736,60 @@ def _useful_steps(
     dfa: DFA,
     letter: dict[str, int],
     live: frozenset[int],
-) -> list[list[dict[int, ProductKey]]]:
+) -> tuple[list[list[dict[int, ProductKey]]], list[list[dict[int, ProductKey]]]]:
     """For each trajectory and step, the DFA states ``s`` from which the step is useful, with its product edge.
 
-    Useful (module docstring): the step's product edge from ``(phase, s)`` is kept, and the demonstration,
-    run on from there, leaves the product state along kept edges or ends in a target. One backward pass
-    per trajectory over all live DFA states.
+    Two tiers (module docstring), from one backward pass per trajectory over all live DFA states:
+
+    * *progressing*: the step's product edge from ``(phase, s)`` is kept, and the demonstration, run on
+      from there along kept edges, advances the DFA or ends in a target;
+    * *connecting* (a superset): the product edge is kept, and the run leaves the product state along
+      kept edges or ends in a target.
+
+    Returns ``(progressing, connecting)``.
     """
     trans = dfa.transitions
-    out: list[list[dict[int, ProductKey]]] = []
+    strong_out: list[list[dict[int, ProductKey]]] = []
+    weak_out: list[list[dict[int, ProductKey]]] = []
     for tr, path, ok in zip(trajs, paths, usable, strict=True):
         n = len(tr.symbols)
-        nxt = {s: (path[n], s) in targets for s in live}
-        rows: list[dict[int, ProductKey]] = [{} for _ in range(n)]
+        end = {s: (path[n], s) in targets for s in live}
+        nxt_strong, nxt_weak = end, dict(end)
+        strong_rows: list[dict[int, ProductKey]] = [{} for _ in range(n)]
+        weak_rows: list[dict[int, ProductKey]] = [{} for _ in range(n)]
         for t in range(n - 1, -1, -1):
             sym = tr.symbols[t]
-            cur = dict.fromkeys(live, False)
+            cur_strong = dict.fromkeys(live, False)
+            cur_weak = dict.fromkeys(live, False)
             if ok[t]:
-                a, b, row = path[t], path[t + 1], rows[t]
+                a, b = path[t], path[t + 1]
                 for s in live:
                     s2 = trans[s][letter[sym]]
                     key = ((a, s), sym, (b, s2))
-                    if key in kept and ((a, s) != (b, s2) or nxt.get(s2, False)):
-                        cur[s] = True
-                        row[s] = key
-            nxt = cur
-        out.append(rows)
-    return out
+                    if key not in kept:
+                        continue
+                    if s2 != s or nxt_strong.get(s2, False):
+                        cur_strong[s] = True
+                        strong_rows[t][s] = key
+                    if a != b or s2 != s or nxt_weak.get(s2, False):
+                        cur_weak[s] = True
+                        weak_rows[t][s] = key
+            nxt_strong, nxt_weak = cur_strong, cur_weak
+        strong_out.append(strong_rows)
+        weak_out.append(weak_rows)
+    return strong_out, weak_out
+
+
+def _select_steps(
+    strong: list[list[dict[int, ProductKey]]], weak: list[list[dict[int, ProductKey]]]
+) -> list[list[dict[int, ProductKey]]]:
+    """The steps whose actions go into the lists: an edge's progressing steps if any, else its connecting ones."""
+    progressing = {key for rows in strong for row in rows for key in row.values()}
+    return [
+        [{s: key for s, key in w.items() if key not in progressing or s in st} for st, w in zip(srows, wrows,
+                                                                                                  strict=True)]
+        for srows, wrows in zip(strong, weak, strict=True)
+    ]
 
 
 def _useful_segments(traj: Trajectory, rows: list[dict[int, ProductKey]]) -> list[Trajectory]:
@@ -815,11 +847,12 @@ def _phase_compositional(
         if start not in alive:
             raise SteeringError(_no_success_message(dfa, rejected, len(trajs), "compositional"), rejected)
         cut = {k for k in kept if k[0] in alive and k[2] in alive}
-        useful = _useful_steps(trajs, paths, usable, cut, targets & alive, dfa, letter, live)
-        used = {key for rows in useful for row in rows for key in row.values()}
+        strong, weak = _useful_steps(trajs, paths, usable, cut, targets & alive, dfa, letter, live)
+        used = {key for rows in weak for row in rows for key in row.values()}
         if used == kept:
             break
         kept = used
+    useful = _select_steps(strong, weak)
 
     qtrajs = [_with_states(_own_copy(tr), p) for tr, p in zip(trajs, paths, strict=True)]
     steps: dict[tuple[str, str, str], list[ActionItem]] = {}
