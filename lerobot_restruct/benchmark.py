@@ -678,6 +678,14 @@ class Benchmark:
                                  "timings_ms": info.get("timings_ms", {}), "formula_over_clusters": info.get("formula"),
                                  "replay": replay, "replay_used": mode, "strict_error": errors[0] if errors else None})
 
+    def record_stage_time(self, stage: str, wall: float) -> None:
+        """Append this invocation's wall time of ``stage`` to ``stage_times.json`` (a resumed run has several)."""
+        path = self.out / "stage_times.json"
+        data = _read_json(path) if path.is_file() and not (self.o.fresh and stage == "data") else {}
+        data.setdefault(stage, []).append({"wall_s": wall, "tasks": list(self.s.tasks),
+                                           "date": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")})
+        _write_json(path, data)
+
     def steer_record(self, task: str, method: str, replay: str, pref: str) -> Path:
         d = self.steered_dir(task, method, replay, pref)
         return d.parent / f"{d.name}.json"
@@ -1010,6 +1018,7 @@ class Benchmark:
             "command": self.o.command,
             "machine": self.o.machine,
             "device": self.o.device,
+            "jobs": self.o.jobs,
             "commit": _git_commit(),
             "date": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
             "python": platform.python_version(),
@@ -1019,6 +1028,8 @@ class Benchmark:
             "timings": timings,
             "pictures": _read_json(pics) if pics.is_file() else {},
             "targets": self.targets(),
+            "stage_times": _read_json(self.out / "stage_times.json") if (self.out / "stage_times.json").is_file()
+            else {},
             "failures": self.all_failures or self.failures,
         }
 
@@ -1091,11 +1102,14 @@ class Benchmark:
         for i, (name, fn) in enumerate(chosen, 1):
             _log(f"\n[{i}/{len(chosen)}] {name}  ({time.perf_counter() - t0:.0f} s so far)")
             before = len(self.failures)
+            t_stage = time.perf_counter()
             if name == "report":  # the report lists the failures of every stage, this run's or an earlier one's
                 self.all_failures = [f for st in STAGES if st != "report" for f in by_stage.get(st, [])]
             fn()
             by_stage[name] = self.failures[before:]
             _write_json(fail_path, by_stage)
+            if name != "report":
+                self.record_stage_time(name, time.perf_counter() - t_stage)
         _log(f"\nbenchmark {self.s.name} finished in {time.perf_counter() - t0:.0f} s; results: {self.out}")
         if self.failures:
             _log(f"{len(self.failures)} failure(s):\n  " + "\n  ".join(self.failures))
@@ -1258,6 +1272,16 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
         + f", {max(s['pmm_trajs'])} representative trajectories. Everything else is LeRobot's default."
         + (" Observations include camera images." if s["pixels"] else " Observations: state and environment state.")
     )
+    st = res.get("stage_times") or {}
+    if st:
+        total = sum(x["wall_s"] for runs in st.values() for x in runs)
+        runs = max(len(v) for v in st.values())
+        train_sum = sum((r or {}).get("wall_s", 0.0) for t in res["train"].values() for r in t.values() if r)
+        out.append(f"Wall time of the stages, summed over the {runs} invocation(s) of the command that produced "
+                   f"these outputs (the command resumes from its output_dir): "
+                   + ", ".join(f"{k} {sum(x['wall_s'] for x in v) / 60:.1f} min" for k, v in st.items())
+                   + f"; total {total / 60:.1f} min (the training runs themselves: {train_sum / 60:.1f} min of wall "
+                   f"time, up to {res.get('jobs', 1)} side by side).")
     out.append("Legend: `fail` = the stage failed (see the failures below); `n/s` = not steerable (no "
                "representative trajectory, nor a stitching of them, satisfies the preference); `†` = strict replay "
                "rejected every representative trajectory and the policy was steered with `--replay compositional`; "
