@@ -60,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="surface syntax of a formula (standard: F G X U ! & |; vlm: F_ G_ not_ _U_ _and_)")
     p.add_argument("--replay", default="strict", choices=["strict", "compositional", "none"],
                    help="replay mode; 'none' keeps the base action lists (the paper's w/o Replay ablation)")
+    p.add_argument("--join", default="auto", choices=["auto", "state", "phase"],
+                   help="compositional replay: join segments at shared skeleton states, at shared observation "
+                   "phases, or auto (states if that stitches a plan, else phases)")
     p.add_argument("--backend", default="builtin", choices=["auto", "spot", "builtin"],
                    help="DFA compiler (builtin: the one-hot progression compiler; auto: Spot when installed)")
     p.add_argument("--threshold", type=float, default=0.5, help="label grounding majority threshold in (0, 1]")
@@ -165,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
         args.preference,
         syntax=args.syntax,
         replay=args.replay,
+        join=args.join,
         translator=_translator(args, args.syntax == "natural" or (args.syntax == "auto" and bool(args.vlm_base_url))),
         backend=args.backend,
         ltl_syntax=args.ltl_syntax,
@@ -184,6 +188,7 @@ def run(args: argparse.Namespace) -> int:
             "syntax": result.syntax,
             "formula": result.formula_text,
             "replay": args.replay,
+            "join": args.join,
             "dfa": result.dfa.to_json(),
             "grounding": None if result.grounding is None else result.grounding.to_json(),
             "vlm_formula": None if result.translation is None else result.translation.formula_text,

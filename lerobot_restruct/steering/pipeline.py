@@ -32,6 +32,7 @@ from .grounding import GroundingReport, ground_labels, known_labels
 
 SYNTAXES = ("auto", "clusters", "labels", "natural")
 REPLAY_MODES = ("strict", "compositional", "none")
+JOIN_MODES = ("auto", "state", "phase")
 LTL_SYNTAXES = ("auto", "standard", "vlm")
 
 
@@ -177,6 +178,7 @@ def steer_skeleton(
     threshold: float = 0.5,
     vlm: dict[str, Any] | None = None,
     max_refinements: int = 8,
+    join: str = "auto",
 ) -> SteerResult:
     """Steer ``skeleton`` by ``preference``; the given skeleton is never modified.
 
@@ -199,6 +201,8 @@ def steer_skeleton(
         threshold: label-grounding majority threshold (see ``ground_labels``).
         vlm: keyword arguments of ``VLMTranslator`` (``base_url``, ``model``, ``api_key``, ...).
         max_refinements: label grounding's extra splits for faithfulness (see ``ground_labels``).
+        join: compositional replay only: where segments are joined, "auto" (shared PMM states if that
+            stitches a plan, else shared observation phases), "state" or "phase" (see ``skeleton.replay``).
 
     Raises:
         PreferenceError, GroundingError, TranslatorError, SteeringError: see ``errors.py``.
@@ -206,6 +210,7 @@ def steer_skeleton(
     _check_choice("syntax", syntax, SYNTAXES)
     _check_choice("replay", replay, REPLAY_MODES)
     _check_choice("ltl_syntax", ltl_syntax, LTL_SYNTAXES)
+    _check_choice("join", join, JOIN_MODES)
     if isinstance(preference, Formula):  # an AST is printed and read back like any formula text
         preference = to_string(preference)
     if not isinstance(preference, str) or not preference.strip():
@@ -250,7 +255,10 @@ def steer_skeleton(
     timings["dfa"] = 1e3 * (time.perf_counter() - t1)
     t1 = time.perf_counter()
     try:
-        result = product_without_replay(base, dfa) if replay == "none" else replay_skeleton(base, dfa, mode=replay)
+        if replay == "none":
+            result = product_without_replay(base, dfa)
+        else:
+            result = replay_skeleton(base, dfa, mode=replay, join=join)  # type: ignore[arg-type]
     except SkeletonError as e:
         # A skeleton the product cannot read (e.g. a symbol missing from the DFA's alphabet).
         raise SteeringError(f"the skeleton cannot be steered by {to_string(formula)!r}: {e}") from e
