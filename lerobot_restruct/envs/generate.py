@@ -439,7 +439,19 @@ def main(argv: list[str] | None = None) -> int:
     """CLI: ``lerobot-restruct generate --task T --episodes N --root DIR [--seed S] [--pixels] [--modes ...]``."""
     from .registry import TASKS
 
-    p = argparse.ArgumentParser(prog="lerobot-restruct generate", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="lerobot-restruct generate",
+        description=__doc__.split("\n\n")[0],
+        epilog=(
+            "examples:\n"
+            "  lerobot-restruct generate --task stack_cube --episodes 100 --root data/stack_cube --seed 0\n"
+            "  lerobot-restruct generate --task peg_insert --episodes 50 --root data/peg_white --modes white_in\n"
+            "  lerobot-restruct generate --task stack_cube --episodes 100 --root data/stack_mix \\\n"
+            "      --modes red_on_green=0.8 green_on_red=0.2\n"
+            "  lerobot-restruct generate --task cone_cover --episodes 50 --root data/cone_px --pixels"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--task", required=True, help=f"one of {sorted(TASKS)}")
     p.add_argument("--episodes", type=int, required=True, help="number of successful demonstrations")
     p.add_argument("--root", required=True, help="dataset folder to create (must not exist or be empty)")

@@ -31,6 +31,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="lerobot-restruct extract",
         description="Extract an ENAP-style skeleton (PMM, alphabet, representative trajectories) from a dataset.",
+        epilog=(
+            "examples:\n"
+            "  lerobot-restruct extract --dataset.root=data/stack_cube --output=skeleton.json --picture=skeleton.png\n"
+            "  lerobot-restruct extract --dataset.root=data/stack_cube --output=sk.json --seed=1 \\\n"
+            "      --extraction.representative_fraction=0.2"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--dataset.root", dest="root", required=True, help="LeRobotDataset v3 folder")
     p.add_argument("--dataset.repo_id", dest="repo_id", default=None, help="repo id recorded in the skeleton")
