@@ -25,6 +25,7 @@ USAGE = (
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command-line entry point; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(USAGE)

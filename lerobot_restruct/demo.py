@@ -54,6 +54,7 @@ def _stage(n: int, title: str) -> None:
 
 
 def generate(out: Path, s: DemoSettings, fresh: bool) -> Path:
+    """Stage 1: the demonstrations (reused when present)."""
     from lerobot_restruct.envs.generate import generate_dataset
 
     root = out / "data" / TASK
@@ -69,6 +70,7 @@ def generate(out: Path, s: DemoSettings, fresh: bool) -> Path:
 
 
 def train(out: Path, data: Path, s: DemoSettings, fresh: bool) -> Path:
+    """Stage 2: lerobot-train (reused when a checkpoint exists)."""
     run = out / "train" / TASK
     ckpt = run / "checkpoints" / "last" / "pretrained_model"
     if ckpt.exists() and not fresh:
@@ -144,6 +146,7 @@ def evaluate_all(out: Path, ckpt: Path, steered: dict[str, Path], s: DemoSetting
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command-line entry point; returns the exit status."""
     p = argparse.ArgumentParser(
         prog="lerobot-restruct demo",
         description=__doc__.split("\n\n")[0],

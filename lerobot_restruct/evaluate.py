@@ -68,9 +68,11 @@ class EvalResult:
     records: list[EpisodeRecord] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
+        """The lossless JSON form (plain lists, dicts and numbers)."""
         return asdict(self)
 
     def summary(self) -> str:
+        """One line: SR (and SRP, k/5) with counts, seeds and episodes."""
         line = (
             f"{self.task} [{self.preference or 'base'}] SR {100 * self.sr:.1f}% ({self.successes}/{self.episodes})"
         )
@@ -294,6 +296,7 @@ def evaluate(
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command's argument parser (with examples in its help)."""
     p = argparse.ArgumentParser(
         prog="lerobot-restruct eval",
         description="Evaluate SR and SRP of a LeRobot policy checkpoint on a task of the suite.",
@@ -313,6 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command-line entry point; returns the exit status."""
     args = build_parser().parse_args(argv)
     try:
         seeds = [int(s) for s in str(args.seeds).split(",") if s.strip()]

@@ -63,9 +63,11 @@ class DFA:
     # -- queries -----------------------------------------------------------
     @property
     def num_states(self) -> int:
+        """The number of states."""
         return len(self.transitions)
 
     def letter_index(self, letter: str) -> int:
+        """The index of ``letter`` in the alphabet; an unknown letter raises ``DFAError``."""
         try:
             return self._index[letter]  # type: ignore[attr-defined]
         except KeyError:
@@ -89,6 +91,7 @@ class DFA:
         return self.is_accepting(self.run(trace))
 
     def is_accepting(self, state: int) -> bool:
+        """Whether ``state`` is accepting."""
         return state in self.accepting
 
     def live_states(self) -> frozenset[int]:
@@ -159,6 +162,7 @@ class DFA:
 
     # -- serialisation and display ------------------------------------------
     def to_json(self) -> dict[str, Any]:
+        """The lossless JSON form (plain lists, dicts and numbers)."""
         return {
             "schema_version": DFA_SCHEMA_VERSION,
             "alphabet": list(self.alphabet),
@@ -170,6 +174,7 @@ class DFA:
 
     @classmethod
     def from_json(cls, data: dict[str, Any] | str) -> DFA:
+        """Read the JSON form back and validate it; a problem raises an error naming it."""
         if isinstance(data, str):
             data = json.loads(data)
         if not isinstance(data, dict):

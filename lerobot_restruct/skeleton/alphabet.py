@@ -54,9 +54,11 @@ class Alphabet:
 
     @property
     def dim(self) -> int:
+        """The feature dimension."""
         return len(self.mean)
 
     def validate(self) -> Alphabet:
+        """Check the structure; raise ``SkeletonError`` naming the first problem found."""
         if len(set(self.symbols)) != len(self.symbols):
             raise SkeletonError(f"duplicate symbols in alphabet {self.symbols}")
         missing = [s for s in self.symbols if s not in self.centroids]
@@ -149,6 +151,7 @@ class Alphabet:
         return symbol
 
     def to_json(self) -> dict[str, Any]:
+        """The lossless JSON form (plain lists, dicts and numbers)."""
         return {
             "symbols": list(self.symbols),
             "centroids": {k: list(v) for k, v in self.centroids.items()},
@@ -163,6 +166,7 @@ class Alphabet:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> Alphabet:
+        """Read the JSON form back and validate it; a problem raises an error naming it."""
         try:
             return cls(
                 symbols=[str(s) for s in d["symbols"]],

@@ -44,6 +44,7 @@ class ActionItem:
     feature: list[float] | None = None
 
     def to_json(self) -> dict[str, Any]:
+        """The lossless JSON form (plain lists, dicts and numbers)."""
         d: dict[str, Any] = {"action": list(self.action), "episode": self.episode, "frame": self.frame}
         if self.feature is not None:
             d["feature"] = list(self.feature)
@@ -51,6 +52,7 @@ class ActionItem:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> ActionItem:
+        """Read the JSON form back and validate it; a problem raises an error naming it."""
         return cls(
             action=[float(x) for x in d["action"]],
             episode=int(d["episode"]),
@@ -71,9 +73,11 @@ class Edge:
 
     @property
     def key(self) -> tuple[str, str, str]:
+        """``(source, symbol, target)``, unique within a PMM."""
         return (self.source, self.symbol, self.target)
 
     def to_json(self) -> dict[str, Any]:
+        """The lossless JSON form (plain lists, dicts and numbers)."""
         return {
             "source": self.source,
             "symbol": self.symbol,
@@ -84,6 +88,7 @@ class Edge:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> Edge:
+        """Read the JSON form back and validate it; a problem raises an error naming it."""
         return cls(
             source=str(d["source"]),
             symbol=str(d["symbol"]),
@@ -148,6 +153,7 @@ class PMM:
         return max(options, key=lambda e: (e.probability, -self.states.index(e.target))).target
 
     def is_accepting(self, state: str) -> bool:
+        """Whether ``state`` is accepting."""
         return self.accepting is None or state in self.accepting
 
     def reachable_states(self) -> list[str]:
@@ -166,9 +172,11 @@ class PMM:
         return [s for s in self.states if s in seen]
 
     def num_actions(self) -> int:
+        """The number of action items over all edges."""
         return sum(len(e.actions) for e in self.edges)
 
     def iter_action_items(self) -> Iterator[tuple[Edge, ActionItem]]:
+        """Every ``(edge, action item)`` pair."""
         for e in self.edges:
             for a in e.actions:
                 yield e, a
@@ -229,6 +237,7 @@ class PMM:
 
     # -- serialisation ----------------------------------------------------------
     def to_json(self) -> dict[str, Any]:
+        """The lossless JSON form (plain lists, dicts and numbers)."""
         return {
             "schema_version": PMM_SCHEMA_VERSION,
             "states": list(self.states),
@@ -240,6 +249,7 @@ class PMM:
 
     @classmethod
     def from_json(cls, data: dict[str, Any] | str) -> PMM:
+        """Read the JSON form back and validate it; a problem raises an error naming it."""
         data = _load(data, "PMM")
         _check_version(data, "PMM")
         try:
@@ -257,6 +267,7 @@ class PMM:
         return pmm.validate()
 
     def copy(self) -> PMM:
+        """A deep copy (the original is never shared)."""
         return copy.deepcopy(self)
 
     def __str__(self) -> str:
@@ -295,6 +306,7 @@ class Trajectory:
         return len(self.symbols)
 
     def validate(self, pmm: PMM | None = None) -> Trajectory:
+        """Check the structure; raise ``SkeletonError`` naming the first problem found."""
         n = len(self.symbols)
         where = f"trajectory of episode {self.episode}"
         if len(self.states) != n + 1:
@@ -318,10 +330,12 @@ class Trajectory:
         return self
 
     def action_item(self, t: int) -> ActionItem:
+        """Step ``t`` as an action-list entry (action, source frame, feature)."""
         feature = None if self.features is None else list(self.features[t])
         return ActionItem(list(self.actions[t]), self.episode, self.frames[t], feature)
 
     def to_json(self) -> dict[str, Any]:
+        """The lossless JSON form (plain lists, dicts and numbers)."""
         d: dict[str, Any] = {
             "episode": self.episode,
             "symbols": list(self.symbols),
@@ -337,6 +351,7 @@ class Trajectory:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> Trajectory:
+        """Read the JSON form back and validate it; a problem raises an error naming it."""
         try:
             return cls(
                 episode=int(d["episode"]),

@@ -42,6 +42,7 @@ class Skeleton:
     meta: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> Skeleton:
+        """Check the structure; raise ``SkeletonError`` naming the first problem found."""
         self.pmm.validate()
         self.alphabet.validate()
         missing = sorted(set(self.pmm.alphabet) - set(self.alphabet.symbols))
@@ -52,10 +53,12 @@ class Skeleton:
         return self
 
     def copy(self) -> Skeleton:
+        """A deep copy (the original is never shared)."""
         return copy.deepcopy(self)
 
     @property
     def action_dim(self) -> int:
+        """The action dimension of the skeleton's action lists."""
         for _, item in self.pmm.iter_action_items():
             return len(item.action)
         for traj in self.trajectories:
@@ -64,6 +67,7 @@ class Skeleton:
         raise SkeletonError("the skeleton holds no action, so its action dimension is unknown")
 
     def to_json(self) -> dict[str, Any]:
+        """The lossless JSON form (plain lists, dicts and numbers)."""
         return {
             "schema_version": PMM_SCHEMA_VERSION,
             "pmm": self.pmm.to_json(),
@@ -76,6 +80,7 @@ class Skeleton:
 
     @classmethod
     def from_json(cls, data: dict[str, Any] | str) -> Skeleton:
+        """Read the JSON form back and validate it; a problem raises an error naming it."""
         data = _load(data, "skeleton")
         _check_version(data, "skeleton")
         try:
@@ -104,6 +109,7 @@ class Skeleton:
 
     @classmethod
     def load(cls, path: str | Path) -> Skeleton:
+        """Read a skeleton JSON file written by ``save`` (or ``lerobot-restruct extract``)."""
         path = Path(path)
         if not path.is_file():
             raise SkeletonError(f"skeleton file {path} does not exist")
