@@ -411,6 +411,7 @@ class Options:
     benchmarks_md: Path | None = None
     images_dir: Path | None = None
     stages: tuple[str, ...] = ("data", "train", "steer", "eval", "timings", "pictures", "report")
+    redo: tuple[str, ...] = ()
 
 
 STAGES = ("data", "train", "steer", "eval", "timings", "pictures", "report")
@@ -426,6 +427,10 @@ class Benchmark:
         self.failures: list[str] = []
         self.all_failures: list[str] = []
         self.trainer = Trainer(opts.launcher, opts.jobs, opts.threads)
+
+    def redo(self, stage: str) -> bool:
+        """Whether ``stage`` must ignore the outputs of earlier runs (``--fresh``, or named in ``--redo``)."""
+        return self.o.fresh or stage in self.o.redo
 
     # -- layout -------------------------------------------------------------------------------------
     def data_root(self, task: str) -> Path:
@@ -467,7 +472,7 @@ class Benchmark:
 
         for task in self.s.tasks:
             root = self.data_root(task)
-            if (root / "meta" / "info.json").is_file() and not self.o.fresh:
+            if (root / "meta" / "info.json").is_file() and not self.redo("data"):
                 _log(f"  data {task}: reusing {root}")
                 continue
             if root.exists():
@@ -553,7 +558,7 @@ class Benchmark:
         for wave in waves:
             items = []
             for job in wave:
-                if self.trained(job.task, job.method) and not self.o.fresh:
+                if self.trained(job.task, job.method) and not self.redo("train"):
                     continue
                 if job.needs and not self.trained(job.task, job.needs):
                     self._fail(f"train {job.task}/{job.method}: skipped, {job.needs} did not train")
@@ -628,7 +633,7 @@ class Benchmark:
         for task, method, replay, pref in tqdm(jobs, desc="steer", unit="policy"):
             target = self.steered_dir(task, method, replay, pref)
             record = self.steer_record(task, method, replay, pref)
-            if not self.o.fresh and not _stale(record, self.ckpt(task, method) / "config.json"):
+            if not self.redo("steer") and not _stale(record, self.ckpt(task, method) / "config.json"):
                 rec = _read_json(record)
                 if rec.get("unsteerable") or (target / "config.json").is_file():
                     continue
@@ -721,7 +726,7 @@ class Benchmark:
 
         jobs = self.eval_jobs()
         # Redo an evaluation whose checkpoint (or steering record) is newer than its result.
-        todo = [j for j in jobs if self.o.fresh or _stale(
+        todo = [j for j in jobs if self.redo("eval") or _stale(
             self.eval_path(j[0], j[1]), *([Path(j[2]) / "config.json", Path(j[2]).parent / f"{Path(j[2]).name}.json"]
                                           if j[2] is not None else []))]
         if len(todo) < len(jobs):
@@ -762,7 +767,7 @@ class Benchmark:
     # -- stage 5: timings ---------------------------------------------------------------------------
     def stage_timings(self) -> None:
         path = self.out / "timings.json"
-        data = _read_json(path) if path.is_file() and not self.o.fresh else {}
+        data = _read_json(path) if path.is_file() and not self.redo("timings") else {}
         ckpts = [self.ckpt(self.s.tasks[0], m) / "config.json" for m in ("restruct", "act", "diffusion")]
         if "latency" not in data or _stale(path, *ckpts):
             data["latency"] = self.latency()
@@ -870,7 +875,7 @@ class Benchmark:
         pics = self.pictures_dir()
         pics.mkdir(parents=True, exist_ok=True)
         manifest_path = pics / "pictures.json"
-        manifest = _read_json(manifest_path) if manifest_path.is_file() and not self.o.fresh else {}
+        manifest = _read_json(manifest_path) if manifest_path.is_file() and not self.redo("pictures") else {}
         for task in self.s.tasks:
             prefs = self.prefs(task)
             if not prefs:
@@ -892,7 +897,7 @@ class Benchmark:
             keys = ["act__base", "diffusion__base", "restruct__base"]
             keys += [f"restruct__strict__{p}" for p in self.prefs(tube)]
             inputs = [self.eval_path(tube, k) for k in keys]
-        if tube and ("tubes" not in manifest or self.o.fresh or _stale(manifest_path, *inputs)):
+        if tube and ("tubes" not in manifest or self.redo("pictures") or _stale(manifest_path, *inputs)):
             info = self.deviation_tubes(tube, pics / f"{tube}_deviation_tubes.png")
             if info:
                 manifest["tubes"] = {"file": f"{tube}_deviation_tubes.png", **info}
@@ -1550,6 +1555,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "exec: the lerobot-train executable")
     p.add_argument("--stages", default=",".join(STAGES), help=f"comma-separated stages to run (default all: "
                    f"{','.join(STAGES)}); skipped ones are read from output_dir")
+    p.add_argument("--redo", default="", help="comma-separated stages that ignore earlier outputs and run again "
+                   "(e.g. steer,eval after the steering code changed); --fresh redoes every stage")
     p.add_argument("--machine", default=None, help="machine description for the report (default: '<n>-core CPU dev "
                    "box' [+ GPU name])")
     p.add_argument("--benchmarks_md", default="auto", help="markdown file whose suite section is replaced; auto: "
@@ -1574,6 +1581,10 @@ def options_from_args(args: argparse.Namespace, argv: Sequence[str]) -> Options:
     bad = [x for x in stages if x not in STAGES]
     if bad or not stages:
         raise ValueError(f"--stages: unknown stage(s) {bad or '(none given)'}; valid stages: {', '.join(STAGES)}")
+    redo = tuple(x.strip() for x in args.redo.split(",") if x.strip())
+    bad = [x for x in redo if x not in STAGES]
+    if bad:
+        raise ValueError(f"--redo: unknown stage(s) {bad}; valid stages: {', '.join(STAGES)}")
     if args.threads < 1:
         raise ValueError(f"--threads must be >= 1, got {args.threads}")
     jobs = args.jobs if args.jobs is not None else (1 if args.device.startswith("cuda") else 2)
@@ -1602,6 +1613,7 @@ def options_from_args(args: argparse.Namespace, argv: Sequence[str]) -> Options:
         benchmarks_md=where(args.benchmarks_md, root / "BENCHMARKS.md"),
         images_dir=where(args.images_dir, images_default),
         stages=stages,
+        redo=redo,
     )
 
 
