@@ -42,7 +42,7 @@ class DemoSettings:
     eval_seeds: tuple[int, ...]
 
 
-FULL = DemoSettings(episodes=100, steps=3000, batch_size=256, eval_episodes=50, eval_seeds=(0, 1, 2))
+FULL = DemoSettings(episodes=100, steps=800, batch_size=128, eval_episodes=50, eval_seeds=(0, 1, 2))
 TINY = DemoSettings(episodes=12, steps=30, batch_size=64, eval_episodes=2, eval_seeds=(0,))
 
 TASK = "stack_cube"
@@ -87,6 +87,7 @@ def train(out: Path, data: Path, s: DemoSettings, fresh: bool) -> Path:
         "--policy.device=cpu",
         f"--steps={s.steps}",
         f"--batch_size={s.batch_size}",
+        f"--policy.scheduler_decay_steps={s.steps}",
         f"--save_freq={s.steps}",
         "--num_workers=0",
         "--wandb.enable=false",
