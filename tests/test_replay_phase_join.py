@@ -153,3 +153,23 @@ def test_phase_join_fails_cleanly_when_a_step_was_never_demonstrated() -> None:
 def test_unknown_join_is_rejected() -> None:
     with pytest.raises(ValueError, match="replay join 'both'"):
         replay(_history_skeleton(), _a_b_c(), mode="compositional", join="both")  # type: ignore[arg-type]
+
+
+def test_skill_chain_phase_formula_is_the_label_formula_over_phase_labels() -> None:
+    from lerobot_restruct.envs.preferences import satisfies
+    from lerobot_restruct.envs.skill_chain import SKILL_LABELS, SKILL_PHASES, ordered_formula, phase_ordered_formula
+
+    order = ["turn_on_bulb", "move_slider", "turn_on_led"]
+    f = phase_ordered_formula(order)
+    assert f == "(!at_slider U at_bulb_button) & (!at_led_button U at_slider) & F(at_led_button)"
+    assert phase_ordered_formula([SKILL_LABELS[s] for s in order]) == f
+    text = ordered_formula(order)
+    for skill in order:
+        text = text.replace(SKILL_LABELS[skill], SKILL_PHASES[skill])
+    assert text == f
+    # Transient phases: first visits in the order satisfy it, a later skill visited first does not.
+    visit = [frozenset()] * 2 + [frozenset({"at_bulb_button"})] + [frozenset()] + [frozenset({"at_slider"})]
+    assert satisfies(f, [*visit, frozenset(), frozenset({"at_led_button"}), frozenset()])
+    assert not satisfies(f, [frozenset({"at_slider"}), *visit, frozenset({"at_led_button"})])
+    with pytest.raises(ValueError, match="repeats"):
+        phase_ordered_formula(["turn_on_led", "led_on"])
