@@ -937,6 +937,9 @@ class Benchmark:
         bins = np.linspace(min(all_len), max(all_len) + 1, 16)
         for (label, vals), color in zip(series.items(), ("tab:blue", "tab:orange"), strict=False):
             ax.hist(vals, bins=bins, alpha=0.6, label=f"{label}, n={len(vals)}", color=color)
+        if not any(series.values()):
+            ax.text(0.5, 0.5, "no successful phi1 rollout", ha="center", va="center", transform=ax.transAxes)
+        ax.set_ylim(bottom=0)
         ax.set_xlabel("episode length (steps) of successful phi1 rollouts")
         ax.set_ylabel("rollouts")
         ax.set_title(f"{task}: episode-length distribution (phi1)")
