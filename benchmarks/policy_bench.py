@@ -107,7 +107,11 @@ def main(argv: list[str] | None = None) -> int:
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
 
     act = ACTPolicy(ACTConfig(device="cpu", input_features=inputs, output_features=outputs)).eval()
-    diff = DiffusionPolicy(DiffusionConfig(device="cpu", input_features=inputs, output_features=outputs)).eval()
+    try:  # Diffusion needs LeRobot's `diffusion` extra (diffusers): `pip install 'lerobot_policy_restruct[bench]'`
+        diff = DiffusionPolicy(DiffusionConfig(device="cpu", input_features=inputs, output_features=outputs)).eval()
+    except ImportError as e:
+        print(f"Diffusion skipped: {e}")
+        diff = None
 
     rng = np.random.default_rng(0)
     obs_pool = [
@@ -139,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
         _table_header(args)
         for row in rows:
             _table_row(*row)
+        if diff is None or args.diffusion_calls < 1:
+            return 0
         n = args.diffusion_calls
         sel = _time(lambda: diff.select_action(obs()), n, diff.reset, 10**9, "Diffusion select_action")
         rows.append(("Diffusion (default)", "select_action", len(sel), statistics.median(sel),
