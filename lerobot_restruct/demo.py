@@ -42,7 +42,7 @@ class DemoSettings:
     eval_seeds: tuple[int, ...]
 
 
-FULL = DemoSettings(episodes=100, steps=800, batch_size=128, eval_episodes=50, eval_seeds=(0, 1, 2))
+FULL = DemoSettings(episodes=100, steps=500, batch_size=128, eval_episodes=50, eval_seeds=(0, 1, 2))
 TINY = DemoSettings(episodes=12, steps=30, batch_size=64, eval_episodes=2, eval_seeds=(0,))
 
 TASK = "stack_cube"
