@@ -64,8 +64,11 @@ chain; the phase quotient builds that graph from the demonstrations:
   product edge is kept and the demonstration, run on from there along kept edges, advances
   the DFA (makes progress on the preference) or ends in a target; it is *connecting* if
   the run at least leaves the product state along kept edges. An edge's action list holds
-  its progressing steps, or its connecting steps where it has no progressing one (e.g. the
-  first steps from the start, which every demo takes towards its own first skill). A step
+  its most direct progressing steps (those at most ``PROGRESS_SLACK`` phase changes further
+  from the DFA progress than the edge's most direct one, so a demonstration that revisits
+  another skill before progressing does not steer the travel), or its connecting steps
+  where it has no progressing one (e.g. the first steps from the start, which every demo
+  takes towards its own first skill). A step
   of the shared "travel" phase that heads for a skill the DFA forbids next is therefore
   not in that product state's list when another demonstration travels on to the allowed
   skill, even when it passes through other phases (noise) on the way: the controller
@@ -113,6 +116,11 @@ JoinMode = Literal["auto", "state", "phase"]
 JOIN_MODES: tuple[str, ...] = ("auto", "state", "phase")
 START_PHASE = "start"
 PHASE_PREFIX = "in_"
+# Phase join: an edge's action list keeps the progressing steps at most this many phase changes less direct
+# than its most direct one. Measured on skill_chain end to end (BENCHMARKS.md): 1 leaves too few actions
+# for the controller (phi1 1/5, phi2 0/5), no limit lets detours via other skills steer the travel
+# (phi1 4/5 in 93%), 3 gave phi1 4/5 in 100% and phi2 5/5 in 100%.
+PROGRESS_SLACK = 3
 MAX_LISTED_REJECTIONS = 12  # longer lists make SteeringError messages unreadable
 
 ProductNode = tuple[str, int]
@@ -736,30 +744,33 @@ def _useful_steps(
     dfa: DFA,
     letter: dict[str, int],
     live: frozenset[int],
-) -> tuple[list[list[dict[int, ProductKey]]], list[list[dict[int, ProductKey]]]]:
-    """For each trajectory and step, the DFA states ``s`` from which the step is useful, with its product edge.
+) -> tuple[list[list[dict[int, int]]], list[list[dict[int, ProductKey]]]]:
+    """For each trajectory and step, the DFA states ``s`` from which the step is useful.
 
     Two tiers (module docstring), from one backward pass per trajectory over all live DFA states:
 
     * *progressing*: the step's product edge from ``(phase, s)`` is kept, and the demonstration, run on
-      from there along kept edges, advances the DFA or ends in a target;
+      from there along kept edges, advances the DFA or ends in a target; its *distance* is the number of
+      phase changes the demonstration makes before that (0: this very step advances the DFA);
     * *connecting* (a superset): the product edge is kept, and the run leaves the product state along
       kept edges or ends in a target.
 
-    Returns ``(progressing, connecting)``.
+    Returns ``(distance of the progressing steps, product edge of the connecting steps)``, per trajectory
+    and step a dict over DFA states.
     """
     trans = dfa.transitions
-    strong_out: list[list[dict[int, ProductKey]]] = []
+    strong_out: list[list[dict[int, int]]] = []
     weak_out: list[list[dict[int, ProductKey]]] = []
     for tr, path, ok in zip(trajs, paths, usable, strict=True):
         n = len(tr.symbols)
         end = {s: (path[n], s) in targets for s in live}
-        nxt_strong, nxt_weak = end, dict(end)
-        strong_rows: list[dict[int, ProductKey]] = [{} for _ in range(n)]
+        nxt_dist: dict[int, int] = {s: 0 for s in live if end[s]}
+        nxt_weak = dict(end)
+        strong_rows: list[dict[int, int]] = [{} for _ in range(n)]
         weak_rows: list[dict[int, ProductKey]] = [{} for _ in range(n)]
         for t in range(n - 1, -1, -1):
             sym = tr.symbols[t]
-            cur_strong = dict.fromkeys(live, False)
+            cur_dist: dict[int, int] = {}
             cur_weak = dict.fromkeys(live, False)
             if ok[t]:
                 a, b = path[t], path[t + 1]
@@ -768,28 +779,44 @@ def _useful_steps(
                     key = ((a, s), sym, (b, s2))
                     if key not in kept:
                         continue
-                    if s2 != s or nxt_strong.get(s2, False):
-                        cur_strong[s] = True
-                        strong_rows[t][s] = key
+                    if s2 != s:
+                        cur_dist[s] = 0
+                    elif s2 in nxt_dist:
+                        cur_dist[s] = nxt_dist[s2] + (a != b)
+                    if s in cur_dist:
+                        strong_rows[t][s] = cur_dist[s]
                     if a != b or s2 != s or nxt_weak.get(s2, False):
                         cur_weak[s] = True
                         weak_rows[t][s] = key
-            nxt_strong, nxt_weak = cur_strong, cur_weak
+            nxt_dist, nxt_weak = cur_dist, cur_weak
         strong_out.append(strong_rows)
         weak_out.append(weak_rows)
     return strong_out, weak_out
 
 
 def _select_steps(
-    strong: list[list[dict[int, ProductKey]]], weak: list[list[dict[int, ProductKey]]]
+    strong: list[list[dict[int, int]]], weak: list[list[dict[int, ProductKey]]]
 ) -> list[list[dict[int, ProductKey]]]:
-    """The steps whose actions go into the lists: an edge's progressing steps if any, else its connecting ones."""
-    progressing = {key for rows in strong for row in rows for key in row.values()}
-    return [
-        [{s: key for s, key in w.items() if key not in progressing or s in st} for st, w in zip(srows, wrows,
-                                                                                                  strict=True)]
-        for srows, wrows in zip(strong, weak, strict=True)
-    ]
+    """The steps whose actions go into the lists (module docstring).
+
+    An edge with progressing steps keeps those within ``PROGRESS_SLACK`` phase changes of its most direct
+    one; an edge without keeps its connecting steps.
+    """
+    best: dict[ProductKey, int] = {}
+    for srows, wrows in zip(strong, weak, strict=True):
+        for st, w in zip(srows, wrows, strict=True):
+            for s, d in st.items():
+                key = w[s]
+                if d < best.get(key, d + 1):
+                    best[key] = d
+    out: list[list[dict[int, ProductKey]]] = []
+    for srows, wrows in zip(strong, weak, strict=True):
+        rows = []
+        for st, w in zip(srows, wrows, strict=True):
+            rows.append({s: key for s, key in w.items()
+                         if key not in best or (s in st and st[s] <= best[key] + PROGRESS_SLACK)})
+        out.append(rows)
+    return out
 
 
 def _useful_segments(traj: Trajectory, rows: list[dict[int, ProductKey]]) -> list[Trajectory]:
