@@ -106,6 +106,10 @@ class Suite:
         pixels: add camera images to the datasets (the policies then see them).
         act_args, diffusion_args, restruct_args: extra ``lerobot-train`` flags per policy type.
         eval_batch: environments stepped side by side in evaluation.
+        restruct_batch_size: restruct's batch size when it differs from ``batch_size`` (same number of steps).
+            A restruct step reads single frames, an ACT/Diffusion step reads action chunks (LeRobot's
+            delta-timestamp queries dominate their CPU time), so restruct at batch 256 still trains in
+            less wall time than the baselines at batch 32; the report shows both and the wall times.
     """
 
     name: str
@@ -129,6 +133,7 @@ class Suite:
     diffusion_args: tuple[str, ...] = DIFFUSION_SMALL
     restruct_args: tuple[str, ...] = ()
     eval_batch: int = 8
+    restruct_batch_size: int | None = None
 
 
 # The micro suite only proves that every stage runs and every table is filled (CI, < 90 s); its
@@ -156,7 +161,7 @@ SUITES: dict[str, Suite] = {
         episodes=50, steps=500, batch_size=32, eval_episodes=10, eval_seeds=(0, 1),
         ablation_tasks=("stack_cube",), pmm_trajs=(10, 30, 50), data_fractions=(0.5, 0.75, 1.0),
         filtered_preferences=("phi1",), tube_task="skill_chain", tube_rollouts=64, tube_noise=0.1,
-        latency_calls=200, eval_batch=10,
+        latency_calls=200, eval_batch=10, restruct_batch_size=256,
     ),
     "full": Suite(
         name="full",
@@ -533,7 +538,7 @@ class Benchmark:
             "--policy.push_to_hub=false",
             f"--policy.device={self.o.device}",
             f"--steps={self.s.steps}",
-            f"--batch_size={self.s.batch_size}",
+            f"--batch_size={self.batch_size(job.policy_type)}",
             f"--save_freq={self.s.steps}",
             "--num_workers=0",
             "--wandb.enable=false",
@@ -544,6 +549,12 @@ class Benchmark:
         if job.episodes is not None:
             argv.append(f"--dataset.episodes=[{','.join(str(e) for e in job.episodes)}]")
         return argv
+
+    def batch_size(self, policy_type: str) -> int:
+        """The training batch size of a policy type (restruct may have its own, see ``Suite``)."""
+        if policy_type == "restruct" and self.s.restruct_batch_size:
+            return self.s.restruct_batch_size
+        return self.s.batch_size
 
     def trained(self, task: str, method: str) -> bool:
         rec = self.train_record(task, method)
@@ -580,7 +591,7 @@ class Benchmark:
 
             def done(job: TrainJob, rc: int, wall: float) -> None:
                 rec = {"rc": rc, "wall_s": wall, "policy_type": job.policy_type, "steps": self.s.steps,
-                       "batch_size": self.s.batch_size, "episodes": job.episodes,
+                       "batch_size": self.batch_size(job.policy_type), "episodes": job.episodes,
                        "argv": ["lerobot-train", *self.train_argv(job)], "launcher": self.o.launcher}
                 _write_json(self.train_record(job.task, job.method), rec)
                 status = "ok" if rc == 0 else f"FAILED (exit {rc}), see {self.run_dir(job.task, job.method)}.log"
@@ -1008,8 +1019,9 @@ class Benchmark:
                 recs = r.get("records") or []
                 r = {k: v for k, v in r.items() if k != "records"}
                 # A fixed scene and a deterministic policy repeat the very same rollout: say so in the report.
-                r["identical_rollouts"] = len({(e["success"], e["satisfied"], e["length"]) for e in recs}) <= 1 \
-                    if len(recs) > 1 else None
+                # (Only among successes: failed rollouts all run to the time limit anyway.)
+                r["identical_rollouts"] = (len({(e["success"], e["satisfied"], e["length"]) for e in recs}) <= 1
+                                           if len(recs) > 1 and any(e["success"] for e in recs) else None)
             evals.setdefault(task, {})[key] = r
         train = {}
         for job in self.train_jobs():
@@ -1246,15 +1258,21 @@ def _provenance(res: dict[str, Any], what: str = "") -> str:
     seeds = ",".join(str(x) for x in s["eval_seeds"])
     return (f"*{what}Command: `{res['command']}`; evaluation seeds {seeds} x {s['eval_episodes']} episodes "
             f"(= {len(s['eval_seeds']) * s['eval_episodes']} rollouts a cell); training: {s['steps']} steps, batch "
-            f"{s['batch_size']}, seed 1000, {s['episodes']} demonstrations a task (generation seed 0); "
-            f"machine: {res['machine']}; commit {res['commit']}, {res['date']}.*")
+            f"{s['batch_size']}{_restruct_batch(s)}, seed 1000, {s['episodes']} demonstrations a task (generation "
+            f"seed 0); machine: {res['machine']}; commit {res['commit']}, {res['date']}.*")
+
+
+def _restruct_batch(s: dict[str, Any]) -> str:
+    rb = s.get("restruct_batch_size")
+    return f" (ReStruct: batch {rb}, same steps)" if rb and rb != s["batch_size"] else ""
 
 
 def _made_by(res: dict[str, Any]) -> str:
     """The one-line provenance under each table."""
     s = res["suite"]
     return (f"*Made by `{res['command']}`; seeds {','.join(str(x) for x in s['eval_seeds'])} x "
-            f"{s['eval_episodes']} episodes; {s['steps']} training steps; machine: {res['machine']}.*")
+            f"{s['eval_episodes']} episodes; {s['steps']} training steps, batch {s['batch_size']}"
+            f"{_restruct_batch(s)}; machine: {res['machine']}.*")
 
 
 def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
@@ -1267,7 +1285,8 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
 
     out.append(
         "ReStruct against LeRobot's ACT and Diffusion Policy trained with `lerobot-train` on the same "
-        "demonstrations and step budget. Baselines are steered by **reject filtering**, as the paper's "
+        "demonstrations and the same number of training steps (batch sizes and training wall times below). "
+        "Baselines are steered by **reject filtering**, as the paper's "
         "behaviour-cloning baselines: the policy runs unsteered and a rollout counts only if it satisfies the "
         "preference, so their preference SR equals their SRP. ReStruct is steered with "
         "`lerobot-restruct steer --syntax=labels` (LTLf over the task's labels, grounded to clusters). SR/SRP in %, "
