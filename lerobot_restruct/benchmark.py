@@ -1457,6 +1457,21 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                    "full model call (empty queue) is shown too.")
         out.append(table(["Policy", "Batch", "What", "Mean ms", "Median ms", "p90 ms", "Params (M)"], rows))
     rows = []
+    for t, runs in res["train"].items():
+        for m, r in runs.items():
+            if not r:
+                rows.append([t, m, "—", "—", "—", "—", "fail"])
+            elif r.get("reason"):
+                rows.append([t, m, "—", "—", "—", 0, r["reason"]])
+            else:
+                n = len(r["episodes"]) if r.get("episodes") is not None else s["episodes"]
+                rows.append([t, m, r["policy_type"], r["steps"], r["batch_size"], n,
+                             f"{r['wall_s']:.0f}" if r["rc"] == 0 else f"fail (exit {r['rc']})"])
+    if rows:
+        out.append("Training runs (`lerobot-train`; wall time of the run including start-up, data loading and "
+                   "saving; for restruct also the skeleton extraction, except where the skeleton is shared).")
+        out.append(table(["Task", "Run", "Policy", "Steps", "Batch", "Demos", "Wall s"], rows))
+    rows = []
     for t in s["tasks"]:
         for p in _prefs(res, t):
             st = (res["steer"].get(t) or {}).get(f"restruct__strict__{p}")
