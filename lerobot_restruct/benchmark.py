@@ -39,6 +39,7 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import shlex
 import shutil
 import statistics
 import subprocess
@@ -784,7 +785,8 @@ class Benchmark:
             data["latency"] = self.latency()
             _write_json(path, data)
         records = [self.steer_record(t, "restruct", "strict", p) for t in self.s.tasks for p in self.prefs(t)]
-        if "dfa" not in data or _stale(path, *records):
+        newest = max((r.stat().st_mtime for r in records if r.exists()), default=0.0)
+        if "dfa" not in data or data["dfa"].get("computed_at", 0.0) < newest:
             data["dfa"] = self.dfa_timings()
             _write_json(path, data)
 
@@ -873,7 +875,7 @@ class Benchmark:
                     row[f"{name}_ms"] = statistics.median(times)
                     row[f"{name}_states"] = dfa.num_states if dfa is not None else None
                 rows.append(row)
-        return {"rows": rows, "repeats": 5}
+        return {"rows": rows, "repeats": 5, "computed_at": time.time()}
 
     # -- stage 6: pictures --------------------------------------------------------------------------
     def pictures_dir(self) -> Path:
@@ -1646,7 +1648,7 @@ def options_from_args(args: argparse.Namespace, argv: Sequence[str]) -> Options:
         threads=args.threads,
         launcher=args.launcher,
         machine=args.machine or default_machine(args.device),
-        command="lerobot-restruct benchmark " + " ".join(argv),
+        command="lerobot-restruct benchmark " + shlex.join(argv),
         benchmarks_md=where(args.benchmarks_md, root / "BENCHMARKS.md"),
         images_dir=where(args.images_dir, images_default),
         stages=stages,
