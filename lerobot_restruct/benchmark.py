@@ -440,40 +440,51 @@ class Benchmark:
 
     # -- layout -------------------------------------------------------------------------------------
     def data_root(self, task: str) -> Path:
+        """The dataset folder of ``task``."""
         return self.out / "data" / task
 
     def run_dir(self, task: str, method: str) -> Path:
+        """The lerobot-train output folder of ``method`` on ``task``."""
         return self.out / "train" / task / method
 
     def ckpt(self, task: str, method: str) -> Path:
+        """The last checkpoint's ``pretrained_model`` folder of ``method`` on ``task``."""
         return self.run_dir(task, method) / "checkpoints" / "last" / "pretrained_model"
 
     def train_record(self, task: str, method: str) -> Path:
+        """The JSON record (argv, wall time, exit status) of a training run."""
         return self.out / "train" / task / f"{method}.json"
 
     def steered_dir(self, task: str, method: str, replay: str, pref: str) -> Path:
+        """The steered checkpoint folder of one (task, method, replay mode, preference)."""
         return self.out / "steered" / task / f"{method}__{replay}__{pref}"
 
     def eval_path(self, task: str, key: str) -> Path:
+        """The JSON result of one evaluation."""
         return self.out / "eval" / task / f"{key}.json"
 
     def prefs(self, task: str) -> list[str]:
+        """The preferences of ``task`` this suite evaluates."""
         from lerobot_restruct.envs import get_task
 
         defined = get_task(task).preferences
         return [p for p in self.s.preferences if p in defined]
 
     def table1_tasks(self) -> list[str]:
+        """The tasks of Table 1 (everything but skill_chain)."""
         return [t for t in self.s.tasks if t != "skill_chain"]
 
     def ablation_tasks(self) -> list[str]:
+        """The tasks the trained ablations run on."""
         return [t for t in self.s.ablation_tasks if t in self.s.tasks]
 
     def main_reps(self) -> int:
+        """The number of representative trajectories of the main restruct model."""
         return max(self.s.pmm_trajs)
 
     # -- stage 1: datasets --------------------------------------------------------------------------
     def stage_data(self) -> None:
+        """Stage: generate every task's dataset (reused when present)."""
         from lerobot_restruct.envs.generate import generate_dataset
 
         for task in self.s.tasks:
@@ -532,6 +543,7 @@ class Benchmark:
         return jobs
 
     def train_argv(self, job: TrainJob) -> list[str]:
+        """The exact lerobot-train argv of a training job."""
         argv = [
             f"--policy.type={job.policy_type}",
             f"--dataset.repo_id=local/{job.task}",
@@ -558,10 +570,12 @@ class Benchmark:
         return self.s.batch_size
 
     def trained(self, task: str, method: str) -> bool:
+        """Whether ``method`` on ``task`` has a finished checkpoint."""
         rec = self.train_record(task, method)
         return (self.ckpt(task, method) / "config.json").is_file() and rec.is_file() and _read_json(rec)["rc"] == 0
 
     def stage_train(self) -> None:
+        """Stage: train every policy with lerobot-train (longest first, reusing finished runs)."""
         jobs = self.train_jobs()
         # Longest runs first (Diffusion, then ACT, then restruct), so that parallel runs finish together.
         cost = {"diffusion": 0, "act": 1, "restruct": 2}
@@ -621,6 +635,7 @@ class Benchmark:
         return out
 
     def ablation_methods(self) -> list[str]:
+        """The restruct variants trained for the ablations."""
         reps = self.main_reps()
         methods = ["restruct_no_ac"]
         methods += [f"restruct_pmm{k}" for k in self.s.pmm_trajs if k != reps]
@@ -704,6 +719,7 @@ class Benchmark:
         _write_json(path, data)
 
     def steer_record(self, task: str, method: str, replay: str, pref: str) -> Path:
+        """The JSON record of one steering (printed summary, timings)."""
         d = self.steered_dir(task, method, replay, pref)
         return d.parent / f"{d.name}.json"
 
@@ -732,6 +748,7 @@ class Benchmark:
         return out
 
     def stage_eval(self) -> None:
+        """Stage: steer restruct and evaluate every policy and preference."""
         from tqdm import tqdm
 
         from lerobot_restruct.evaluate import evaluate, load_policy
@@ -773,11 +790,13 @@ class Benchmark:
             _write_json(self.eval_path(task, key), data)
 
     def result(self, task: str, key: str) -> dict[str, Any] | None:
+        """A finished evaluation's result, or ``None``."""
         p = self.eval_path(task, key)
         return _read_json(p) if p.is_file() else None
 
     # -- stage 5: timings ---------------------------------------------------------------------------
     def stage_timings(self) -> None:
+        """Stage: select_action latency, steering vs retraining, DFA compile times."""
         path = self.out / "timings.json"
         data = _read_json(path) if path.is_file() and not self.redo("timings") else {}
         ckpts = [self.ckpt(self.s.tasks[0], m) / "config.json" for m in ("restruct", "act", "diffusion")]
@@ -879,9 +898,11 @@ class Benchmark:
 
     # -- stage 6: pictures --------------------------------------------------------------------------
     def pictures_dir(self) -> Path:
+        """Where the figures go."""
         return self.out / "pictures"
 
     def stage_pictures(self) -> None:
+        """Stage: skeleton pictures, episode-length histograms, deviation tubes."""
         import matplotlib
 
         matplotlib.use("Agg")  # files only, no display
@@ -928,6 +949,7 @@ class Benchmark:
         return best
 
     def episode_length_figure(self, task: str, path: Path) -> dict[str, Any] | None:
+        """Histogram of successful episodes' lengths, restruct vs the best baseline."""
         import matplotlib.pyplot as plt
 
         prefs = self.prefs(task)
@@ -1080,6 +1102,7 @@ class Benchmark:
         return rows
 
     def stage_report(self) -> None:
+        """Stage: render the report and replace its section of BENCHMARKS.md."""
         res = self.results()
         _write_json(self.out / "results.json", res)
         md = render_report(res, image_prefix="pictures")
@@ -1109,6 +1132,7 @@ class Benchmark:
         _log(f"  {msg}")
 
     def run(self) -> int:
+        """Run every stage of the suite; returns the exit status (1 if a stage failed)."""
         t0 = time.perf_counter()
         self.out.mkdir(parents=True, exist_ok=True)
         stages: list[tuple[str, Callable[[], None]]] = [

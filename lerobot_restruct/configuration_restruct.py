@@ -129,17 +129,21 @@ class RestructConfig(PreTrainedConfig):
 
     @property
     def observation_delta_indices(self) -> None:
+        """No observation history: restruct tracks its history in the PMM state."""
         return None
 
     @property
     def action_delta_indices(self) -> None:
+        """One action per step (no chunks)."""
         return None
 
     @property
     def reward_delta_indices(self) -> None:
+        """Rewards are not used."""
         return None
 
     def get_optimizer_preset(self) -> AdamWConfig:
+        """AdamW with the config's learning rate and weight decay."""
         return AdamWConfig(
             lr=self.optimizer_lr,
             weight_decay=self.optimizer_weight_decay,
@@ -147,6 +151,7 @@ class RestructConfig(PreTrainedConfig):
         )
 
     def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
+        """Cosine decay with warm-up, per the config."""
         return CosineDecayWithWarmupSchedulerConfig(
             peak_lr=self.optimizer_lr,
             decay_lr=self.scheduler_decay_lr,
@@ -155,6 +160,7 @@ class RestructConfig(PreTrainedConfig):
         )
 
     def validate_features(self) -> None:
+        """Check the input/output features; raise a clear error on what is missing."""
         if not self.input_features:
             return
         if not self.image_features and self.robot_state_feature is None and self.env_state_feature is None:

@@ -352,6 +352,7 @@ class SmallCNN(nn.Module):
         self.head = nn.Linear(c, out_dim)
 
     def forward(self, x: Tensor) -> Tensor:
+        """Image batch (B, C, H, W) -> embedding (B, out_dim)."""
         return self.head(self.conv(x).mean(dim=(-2, -1)))
 
 
@@ -461,6 +462,7 @@ class RestructPolicy(PreTrainedPolicy):
 
     # -- LeRobot API -----------------------------------------------------------------------------
     def get_optim_params(self) -> Any:
+        """The parameters the optimiser updates (all learned ones)."""
         return self.parameters()
 
     def reset(self) -> None:

@@ -143,6 +143,7 @@ class AvoidStripExpert(WaypointExpert):
         self.via = np.array([sx, sy - side * 0.045]) if mode == "near" else np.array([sx, -side * 0.12])
 
     def plan(self) -> tuple[np.ndarray, float | None, float, bool]:
+        """Target TCP position, target yaw (None: keep), grip command, and whether the phase is done."""
         env: AvoidStripEnv = self.env  # type: ignore[assignment]
         open_, closed = -1.0, 1.0
         p, tcp = env.pot_pos(), env.tcp_pos

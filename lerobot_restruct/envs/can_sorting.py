@@ -172,6 +172,7 @@ class CanSortingExpert(WaypointExpert):
         return self.can_index >= len(self.order)
 
     def plan(self) -> tuple[np.ndarray, float | None, float, bool]:
+        """Target TCP position, target yaw (None: keep), grip command, and whether the phase is done."""
         env: CanSortingEnv = self.env  # type: ignore[assignment]
         open_, closed = -1.0, 1.0
         tcp = env.tcp_pos

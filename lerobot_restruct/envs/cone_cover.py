@@ -192,6 +192,7 @@ class ConeCoverExpert(WaypointExpert):
         return self.job >= 2
 
     def plan(self) -> tuple[np.ndarray, float | None, float, bool]:
+        """Target TCP position, target yaw (None: keep), grip command, and whether the phase is done."""
         env: ConeCoverEnv = self.env  # type: ignore[assignment]
         open_, closed = -1.0, 1.0
         tcp = env.tcp_pos

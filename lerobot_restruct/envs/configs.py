@@ -63,6 +63,7 @@ class RestructEnvConfig(EnvConfig):
 
     @property
     def gym_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments LeRobot passes to ``gym.make`` for this env."""
         return {
             "pixels": self.obs_type == "pixels_state",
             "image_size": (self.observation_height, self.observation_width),

@@ -243,6 +243,7 @@ class PegInsertExpert(WaypointExpert):
         return (1.0 if self.end == "orange" else -1.0) * env.peg_axis()
 
     def plan(self) -> tuple[np.ndarray, float | None, float, bool]:
+        """Target TCP position, target yaw (None: keep), grip command, and whether the phase is done."""
         env: PegInsertEnv = self.env  # type: ignore[assignment]
         peg, tcp = env.peg_pos(), env.tcp_pos
         open_, closed = -1.0, 1.0

@@ -132,6 +132,7 @@ class SeqPushExpert(WaypointExpert):
         self.pushing = False
 
     def plan(self) -> tuple[np.ndarray, float | None, float, bool]:
+        """Target TCP position, target yaw (None: keep), grip command, and whether the phase is done."""
         env: SeqPushEnv = self.env  # type: ignore[assignment]
         closed = 1.0
         tcp = env.tcp_pos

@@ -390,6 +390,7 @@ class SkillChainExpert(WaypointExpert):
         return True if len(done) == len(want) else None
 
     def plan(self) -> tuple[np.ndarray, float | None, float, bool]:
+        """Target TCP position, target yaw (None: keep), grip command, and whether the phase is done."""
         env: SkillChainEnv = self.env  # type: ignore[assignment]
         closed = 1.0
         tcp = env.tcp_pos

@@ -116,6 +116,7 @@ class StackCubeExpert(WaypointExpert):
         self.grip_offset = np.zeros(3)
 
     def plan(self) -> tuple[np.ndarray, float | None, float, bool]:
+        """Target TCP position, target yaw (None: keep), grip command, and whether the phase is done."""
         env: StackCubeEnv = self.env  # type: ignore[assignment]
         src, dst, tcp = env.cube_pos(self.src), env.cube_pos(self.dst), env.tcp_pos
         open_, closed = -1.0, 1.0

@@ -156,6 +156,7 @@ class Rejection:
         return f"episode {self.episode}: step {self.step}, state {self.state}{on}: {self.reason}"
 
     def to_json(self) -> dict[str, Any]:
+        """The JSON form, for steering records and reports."""
         return {
             "episode": self.episode,
             "step": self.step,

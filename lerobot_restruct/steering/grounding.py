@@ -117,6 +117,7 @@ class GroundingReport:
         return out + [f"note: {n}" for n in self.notes]
 
     def to_json(self) -> dict[str, Any]:
+        """The JSON form, for steering records and reports."""
         return {
             "threshold": self.threshold,
             "labels": {k: dataclasses.asdict(v) for k, v in self.labels.items()},

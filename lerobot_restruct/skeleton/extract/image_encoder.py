@@ -43,6 +43,7 @@ class ConvEncoder(nn.Module):
         self.fc = nn.Linear(32 * (image_size // 8) ** 2, latent_dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Encode (or decode) a batch."""
         return self.fc(self.conv(x).flatten(1))
 
 
@@ -59,6 +60,7 @@ class ConvDecoder(nn.Module):
         )
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
+        """Encode (or decode) a batch."""
         return torch.sigmoid(self.deconv(self.fc(z).view(-1, 32, self.side, self.side)))
 
 
