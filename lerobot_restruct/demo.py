@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 EPILOG = """examples:
-  lerobot-restruct demo                      # the full demo (CPU, about 15 minutes)
+  lerobot-restruct demo                      # the full demo (2-core CPU, about 8 minutes)
   lerobot-restruct demo --tiny               # a smoke run on tiny settings (CI)
   lerobot-restruct demo --fresh              # start over, ignoring earlier outputs
   lerobot-restruct demo --output_dir=/tmp/restruct_demo
