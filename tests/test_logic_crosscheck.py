@@ -5,7 +5,7 @@ occasional multi-second translations stay out of the test time) over small one-h
 alphabets, some with letters that the formula does not mention. Each builtin DFA is
 checked against the evaluator on every trace of length <= 2 and on random traces up to
 length 10; Spot must give the equal (canonically numbered, minimal) DFA on all 1,000;
-MONA on the first 300 (it takes ~10 ms a formula).
+MONA on all 1,000 too (~10 ms a formula).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from lerobot_restruct.logic.mona import compile_dfa_mona, mona_available
 from lerobot_restruct.logic.sampling import BINARY_OPERATORS, UNARY_OPERATORS, random_formula, random_trace
 
 N_FORMULAS = 1000
-N_MONA = 300
+N_MONA = 1000
 SEED = 20261212
 
 
