@@ -81,6 +81,7 @@ class ImageFeaturizer:
 
     @torch.no_grad()
     def __call__(self, images: np.ndarray, batch_size: int = 256) -> np.ndarray:
+        """RGB images (N, H, W, 3), or one image -> their encoder features (PCA-reduced when fitted)."""
         images = np.asarray(images)
         if images.ndim == 3:
             images = images[None]

@@ -27,6 +27,7 @@ class MealyMachine:
 
     @property
     def symbols(self) -> list[str]:
+        """The input symbols the machine reads, sorted."""
         return sorted({s for _, s in self.transitions})
 
     def to_pmm(self) -> PMM:
