@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 
 import numpy as np
@@ -102,6 +103,20 @@ def test_errors_are_clear_and_change_nothing(preference: str, kw: dict, exc: typ
         steer_skeleton(sk, preference, **kw)
     assert isinstance(e.value, SteeringError)
     assert _frozen(sk) == before
+    assert gc.isenabled(), "steering pauses the garbage collector and must restore it on errors"
+
+
+def test_steering_restores_the_garbage_collector_state() -> None:
+    sk = make_skeleton()
+    assert gc.isenabled()
+    steer_skeleton(sk, "F c3")
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        steer_skeleton(sk, "F c3")
+        assert not gc.isenabled(), "a collector the caller disabled stays disabled"
+    finally:
+        gc.enable()
 
 
 def test_bad_arguments() -> None:

@@ -10,7 +10,10 @@ policy shares the base's parameters (bit-identical weights) and keeps the base a
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -167,6 +170,24 @@ def _parse_preference(text: str, syntax: str, skeleton: Skeleton, ltl_syntax: st
     )
 
 
+@contextlib.contextmanager
+def _gc_paused() -> Iterator[None]:
+    """Pause the cyclic garbage collector (restoring its state after).
+
+    Steering builds many small lists (a refined alphabet copies every stored feature row);
+    in a process that has loaded torch and LeRobot those allocations trigger full collections
+    over millions of objects, which cost 150-400 ms each and dominated steering latency.
+    Steering creates no reference cycles worth collecting mid-call, so pausing is safe.
+    """
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 def steer_skeleton(
     skeleton: Skeleton,
     preference: str,
@@ -207,6 +228,26 @@ def steer_skeleton(
     Raises:
         PreferenceError, GroundingError, TranslatorError, SteeringError: see ``errors.py``.
     """
+    with _gc_paused():
+        return _steer_skeleton(
+            skeleton, preference, syntax, replay, translator, backend, ltl_syntax, threshold, vlm,
+            max_refinements, join,
+        )
+
+
+def _steer_skeleton(
+    skeleton: Skeleton,
+    preference: str,
+    syntax: str,
+    replay: str,
+    translator: Any,
+    backend: str,
+    ltl_syntax: str,
+    threshold: float,
+    vlm: dict[str, Any] | None,
+    max_refinements: int,
+    join: str,
+) -> SteerResult:
     _check_choice("syntax", syntax, SYNTAXES)
     _check_choice("replay", replay, REPLAY_MODES)
     _check_choice("ltl_syntax", ltl_syntax, LTL_SYNTAXES)
