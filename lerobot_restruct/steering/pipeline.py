@@ -353,13 +353,14 @@ def base_skeleton_of(policy: Any) -> Skeleton:
 
 def steer_policy_with_result(policy: Any, preference: str, **kw: Any) -> tuple[Any, SteerResult]:
     """``steer_policy`` that also returns the ``SteerResult`` (for the CLI and reports)."""
-    result = steer_skeleton(base_skeleton_of(policy), preference, **kw)
-    # Everything is computed; only now build the new policy (atomicity: nothing above touched the base).
-    # with_skeleton deep-copies the config and the parameters and records the base for unsteer().
-    try:
-        steered = policy.with_skeleton(result.skeleton)
-    except SkeletonError as e:
-        raise SteeringError(f"the steered skeleton does not fit the policy: {e}") from e
+    with _gc_paused():  # with_skeleton serialises the skeleton: as allocation-heavy as steering
+        result = steer_skeleton(base_skeleton_of(policy), preference, **kw)
+        # Everything is computed; only now build the new policy (atomicity: nothing above touched the base).
+        # with_skeleton deep-copies the config and the parameters and records the base for unsteer().
+        try:
+            steered = policy.with_skeleton(result.skeleton)
+        except SkeletonError as e:
+            raise SteeringError(f"the steered skeleton does not fit the policy: {e}") from e
     if steered is policy or steered.config is policy.config or steered.config.skeleton is policy.config.skeleton:
         raise SteeringError("internal error: with_skeleton must return a new policy with its own config")
     # __dict__, not setattr: nn.Module would register a policy-valued attribute as a submodule.
