@@ -80,6 +80,24 @@ def test_fit_alphabet_clusters_blobs_and_keeps_noise():
         fit_alphabet(raw[:15], ExtractionConfig(), np.zeros(15, int), np.arange(15))
 
 
+def test_fit_alphabet_lowers_min_cluster_size_when_everything_is_noise():
+    # Three tight blobs smaller than ENAP's min_cluster_size (3.5% of 4,180 frames = 146) in a 6-D
+    # continuum: at the default size HDBSCAN calls every frame noise (many randomised demos do
+    # this); the fit halves the size until the blobs appear, and reports the size it used.
+    rng = np.random.default_rng(0)
+    d = 6
+    centres = (np.zeros(d), np.full(d, 2.0), np.r_[np.zeros(3), np.full(3, 2.0)])
+    raw = np.concatenate([rng.normal(c, 0.05, size=(60, d)) for c in centres] + [rng.uniform(-1, 3, size=(4000, d))])
+    n = len(raw)
+    fit = fit_alphabet(raw, ExtractionConfig(), np.zeros(n, int), np.arange(n))
+    assert fit.min_cluster_size == 73
+    assert fit.alphabet.symbols == ["c0", "c1", "c2", "noise"]
+    assert [len(set(fit.symbols[i * 60 : (i + 1) * 60].tolist())) for i in range(3)] == [1, 1, 1]
+    assert len(set(fit.symbols[:180].tolist())) == 3
+    with pytest.raises(SkeletonError, match="only noise, even with min_cluster_size lowered to 10"):
+        fit_alphabet(rng.uniform(-1, 3, size=(40, 20)), ExtractionConfig(), np.zeros(40, int), np.arange(40))
+
+
 def test_episode_checks_name_the_problem():
     ok = EpisodeArrays(0, np.zeros((5, 2)), np.zeros((5, 1)), np.arange(5))
     with pytest.raises(SkeletonError, match="actions of shape"):

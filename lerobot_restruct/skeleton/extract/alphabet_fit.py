@@ -89,14 +89,22 @@ def fit_alphabet(
     z = ((raw - mean) / std).astype(np.float32)
 
     sub = even_subsample(n, config.max_cluster_points)
-    hdb = HDBSCAN(
-        min_cluster_size=mcs,
-        min_samples=ms,
-        cluster_selection_epsilon=config.cluster_selection_epsilon,
-        metric="euclidean",
-        copy=True,
-    )
-    sub_labels = hdb.fit(z[sub].astype(np.float64)).labels_.astype(np.int64)
+    zs = z[sub].astype(np.float64)
+    while True:
+        sub_labels = HDBSCAN(
+            min_cluster_size=mcs,
+            min_samples=ms,
+            cluster_selection_epsilon=config.cluster_selection_epsilon,
+            metric="euclidean",
+            copy=True,
+        ).fit(zs).labels_.astype(np.int64)
+        if (sub_labels >= 0).any() or mcs <= config.min_cluster_size_floor:
+            break
+        # ENAP's min_cluster_size grows with the number of frames; on randomised scenes (a
+        # continuum of poses, e.g. 300 peg_insert demos) it outgrows every dense region and HDBSCAN
+        # calls everything noise. Halve it (down to the floor) until some cluster appears.
+        mcs = max(config.min_cluster_size_floor, mcs // 2)
+        ms = max(config.min_samples_floor, int(round(config.min_samples_fraction * mcs)))
     if len(sub) < n:
         # Frames left out of HDBSCAN take the label of their nearest clustered frame (the same
         # 1-NN rule as at inference), so every frame has a symbol.
@@ -107,7 +115,8 @@ def fit_alphabet(
         all_labels = sub_labels
     if (all_labels < 0).all():
         raise SkeletonError(
-            "HDBSCAN found no cluster, only noise; the features may be constant or too few frames were given"
+            f"HDBSCAN found no cluster, only noise, even with min_cluster_size lowered to {mcs}; the features "
+            "may be constant or too few frames were given"
         )
 
     # Rename clusters by first appearance in frame order, so c0 is the phase the demos start in
