@@ -15,7 +15,7 @@ from lerobot.processor import PolicyProcessorPipeline
 
 from lerobot_restruct.configuration_restruct import RestructConfig
 from lerobot_restruct.modeling_restruct import RestructPolicy
-from lerobot_restruct.steering.cli import main
+from lerobot_restruct.steering.cli import build_parser, main, resolve_named_preference
 
 torch.set_num_threads(1)
 
@@ -137,3 +137,19 @@ def test_a_failure_while_saving_leaves_nothing(checkpoint: Path, tmp_path: Path,
     rc = main([f"--policy.path={checkpoint}", "--preference=F c3", f"--output_dir={out}"])
     assert rc == 1 and "No space left" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []  # neither the output folder nor the temporary one
+
+
+def test_a_named_preference_of_a_suite_task(checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    args = build_parser().parse_args(["--policy.path=P", "--env.type=seq_push", "--preference=phi2", "--output_dir=O"])
+    resolve_named_preference(args)
+    assert args.preference == "(!at_target_a U at_target_b) & F(at_target_a)" and args.syntax == "labels"
+    # This checkpoint's skeleton is not stack_cube's: the name resolves, then grounding names the missing label.
+    rc = main([f"--policy.path={checkpoint}", "--env.type=stack_cube", "--preference=phi1",
+               f"--output_dir={tmp_path / 'phi1'}"])
+    captured = capsys.readouterr()
+    assert "named preference: F(red_on_green) & G(!green_on_red)" in captured.out
+    assert rc == 1 and "green_on_red" in captured.err and "not a task label" in captured.err
+    rc = main([f"--policy.path={checkpoint}", "--env.type=stack_cubes", "--preference=phi1",
+               f"--output_dir={tmp_path / 'x'}"])
+    assert rc == 1 and "not a task of the suite" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

@@ -26,6 +26,9 @@ examples:
   lerobot-restruct steer --policy.path=outputs/train/stack/checkpoints/last/pretrained_model \\
       --preference="F(red_on_green)" --output_dir=outputs/steered/red_on_green
 
+  # a named preference of a suite task (its formula over the task's labels)
+  lerobot-restruct steer --policy.path=P --env.type=seq_push --preference=phi1 --replay compositional --output_dir=O
+
   # LTLf over clusters, in the paper's VLM syntax, without replay (the "w/o Replay" ablation)
   lerobot-restruct steer --policy.path=P --preference="G_not_c3" --syntax clusters --replay none --output_dir=O
 
@@ -78,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="representative images per cluster")
     p.add_argument("--vlm.dataset_root", dest="vlm_dataset_root", default=None,
                    help="dataset folder to load representative images from (default: the skeleton's provenance)")
+    p.add_argument("--env.type", dest="env_type", default=None,
+                   help="a suite task (stack_cube, peg_insert, ...): lets --preference name one of its preferences "
+                   "(phi1, phi2, ...), read as its formula over the task's labels")
     p.add_argument("--task", default=None, help="task description for the VLM prompts")
     p.add_argument("--no_pictures", action="store_true", help="do not write the PNG pictures")
     return p
@@ -153,10 +159,29 @@ def _translator(args: argparse.Namespace, needed: bool) -> Any:
     )
 
 
+def resolve_named_preference(args: argparse.Namespace) -> None:
+    """With ``--env.type``, replace a named preference (``phi1``) by its formula over the task's labels."""
+    if args.env_type is None:
+        return
+    from lerobot_restruct.envs import get_task
+
+    try:
+        task = get_task(args.env_type)
+    except (KeyError, ValueError) as e:
+        raise SteeringError(f"--env.type={args.env_type!r} is not a task of the suite: {e}") from None
+    prefs = getattr(task, "preferences", {}) or {}
+    if args.preference in prefs:
+        args.preference = prefs[args.preference].formula
+        if args.syntax == "auto":
+            args.syntax = "labels"
+        print(f"preference read as {args.env_type}'s named preference: {args.preference}")
+
+
 def run(args: argparse.Namespace) -> int:
     """Steer and save; raises ``SteeringError`` (or ``OSError``) on failure, having written nothing."""
     out = Path(args.output_dir)
     _check_output_dir(out)
+    resolve_named_preference(args)
     src = Path(args.policy_path)
     from lerobot_restruct.modeling_restruct import RestructPolicy
 
