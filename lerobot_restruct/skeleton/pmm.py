@@ -182,8 +182,12 @@ class PMM:
                 yield e, a
 
     # -- validation -----------------------------------------------------------
-    def validate(self) -> PMM:
-        """Check the structure; raise ``SkeletonError`` naming the first problem found."""
+    def validate(self, check_actions: bool = True) -> PMM:
+        """Check the structure; raise ``SkeletonError`` naming the first problem found.
+
+        ``check_actions=False`` skips the per-value finiteness check of the action lists, for
+        callers that only rewired edges whose (already validated) items they kept.
+        """
         if len(set(self.states)) != len(self.states):
             raise SkeletonError(f"duplicate state names in {self.states}")
         if len(set(self.alphabet)) != len(self.alphabet):
@@ -208,9 +212,11 @@ class PMM:
             if not (math.isfinite(e.probability) and 0.0 < e.probability <= 1.0 + PROBABILITY_TOLERANCE):
                 raise SkeletonError(f"{where}: probability {e.probability} is not in (0, 1]")
             totals[(e.source, e.symbol)] = totals.get((e.source, e.symbol), 0.0) + e.probability
-            for a in e.actions:
+            for a in e.actions if check_actions else ():
                 dims.add(len(a.action))
-                if not all(math.isfinite(x) for x in a.action):
+                # A sum is finite iff its terms are (barring overflow near 1e308, re-checked term by
+                # term): one C-level pass instead of a generator per value keeps steering fast.
+                if not math.isfinite(sum(a.action)) and not all(math.isfinite(x) for x in a.action):
                     raise SkeletonError(f"{where}: action from episode {a.episode} frame {a.frame} is not finite")
         for (src, sym), total in totals.items():
             if abs(total - 1.0) > PROBABILITY_TOLERANCE * max(1, len(self.edges_from(src, sym))):

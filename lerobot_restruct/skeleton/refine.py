@@ -164,7 +164,10 @@ def refine_cluster(
         }
     )
     meta["refinements"] = history
-    return Skeleton(new_pmm, new_alpha, trajectories, label_table, list(skeleton.feature_keys), meta).validate()
+    # The action items are the input's, already validated: check the new topology only.
+    return Skeleton(new_pmm, new_alpha, trajectories, label_table, list(skeleton.feature_keys), meta).validate(
+        check_actions=False
+    )
 
 
 # -- helpers ------------------------------------------------------------------------
@@ -228,7 +231,7 @@ def _refine_alphabet(alpha: Alphabet, symbol: str, subs: list[str], row_group: d
     return Alphabet(
         symbols=_replace(alpha.symbols, symbol, subs),
         centroids=centroids,
-        features=[list(f) for f in alpha.features],
+        features=list(alpha.features),  # rows are shared, never mutated in place (see _copy_items)
         feature_symbols=feature_symbols,
         mean=list(alpha.mean),
         std=list(alpha.std),
@@ -239,9 +242,10 @@ def _refine_alphabet(alpha: Alphabet, symbol: str, subs: list[str], row_group: d
 
 
 def _copy_items(items: list[ActionItem]) -> list[ActionItem]:
-    return [
-        ActionItem(list(a.action), a.episode, a.frame, None if a.feature is None else list(a.feature)) for a in items
-    ]
+    # A new list of the same items: no layer mutates an ActionItem or its vectors in place (replay
+    # and extraction build new items), so sharing them keeps a refinement's copy cheap; label
+    # grounding may refine several times per steering call.
+    return list(items)
 
 
 def _refine_pmm(pmm: PMM, symbol: str, subs: list[str]) -> PMM:
@@ -284,14 +288,15 @@ def _refine_trajectory(
                 "label, stored frame or feature to assign it to a sub-cluster; store trajectory features or labels"
             )
         symbols[t] = subs[g - 1]
+    # Rows (actions, features, labels) are shared with the input, never mutated in place (see _copy_items).
     return Trajectory(
         episode=tr.episode,
         symbols=symbols,
         states=list(tr.states),
-        actions=[list(a) for a in tr.actions],
+        actions=list(tr.actions),
         frames=list(tr.frames),
-        features=None if tr.features is None else [list(f) for f in tr.features],
-        labels=None if tr.labels is None else [list(x) for x in tr.labels],
+        features=None if tr.features is None else list(tr.features),
+        labels=None if tr.labels is None else list(tr.labels),
     )
 
 

@@ -41,9 +41,12 @@ class Skeleton:
     feature_keys: list[str] = field(default_factory=list)
     meta: dict[str, Any] = field(default_factory=dict)
 
-    def validate(self) -> Skeleton:
-        """Check the structure; raise ``SkeletonError`` naming the first problem found."""
-        self.pmm.validate()
+    def validate(self, check_actions: bool = True) -> Skeleton:
+        """Check the structure; raise ``SkeletonError`` naming the first problem found.
+
+        ``check_actions=False``: see ``PMM.validate``.
+        """
+        self.pmm.validate(check_actions)
         self.alphabet.validate()
         missing = sorted(set(self.pmm.alphabet) - set(self.alphabet.symbols))
         if missing:

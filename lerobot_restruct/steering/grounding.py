@@ -262,7 +262,11 @@ def atom_polarities(f: Formula, sign: int = 1) -> dict[str, set[int]]:
 # Grounding
 # ---------------------------------------------------------------------------------------
 def ground_labels(
-    formula: Any, skeleton: Skeleton, threshold: float = 0.5, max_refinements: int = 8
+    formula: Any,
+    skeleton: Skeleton,
+    threshold: float = 0.5,
+    max_refinements: int = 8,
+    labels_known: list[str] | None = None,
 ) -> tuple[Any, Skeleton, GroundingReport]:
     """Ground a formula over task labels to one over clusters (see the module docstring).
 
@@ -273,6 +277,7 @@ def ground_labels(
             it holds, in (0, 1]; 0.5 is "most of its frames".
         max_refinements: at most this many extra splits to make the grounded formula agree
             with the label formula on the representative trajectories (0: none).
+        labels_known: ``known_labels(skeleton)`` when the caller has it already.
 
     Returns:
         ``(formula over clusters, skeleton, report)``; the skeleton is a refined copy when a
@@ -285,7 +290,8 @@ def ground_labels(
     """
     if not 0.0 < threshold <= 1.0:
         raise ValueError(f"threshold must be in (0, 1], got {threshold}")
-    labels_known = known_labels(skeleton)
+    if labels_known is None:
+        labels_known = known_labels(skeleton)
     cnt = _Counts()
     if isinstance(formula, str):
         formula = parse(formula, syntax="auto", alphabet=labels_known)
@@ -358,11 +364,12 @@ def ground_labels(
     # grounded formula's verdict differs from the label formula's on some trajectory, split the
     # cluster whose steps disagree most with a label (misses and false positives alike).
     tried: set[tuple[str, str]] = set()
+    label_verdicts: dict[int, bool] = {}
     while True:
         groundings = _groundings(refined_sk, wanted, threshold, groundable, cnt, never)
         mapping = {lab: disjunction(cl) if cl else Bottom() for lab, cl in groundings.items()}
         grounded = substitute_atoms(formula, mapping)
-        bad, mismatch = _disagreements(formula, grounded, refined_sk, groundings)
+        bad, mismatch = _disagreements(formula, grounded, refined_sk, groundings, label_verdicts)
         counts = cnt(refined_sk)
         if not bad or counts is None or len(tried) >= max_refinements:
             break
@@ -482,17 +489,29 @@ def evaluate_trace(f: Formula, trace: list[set[str]]) -> bool:
 
 
 def _disagreements(
-    label_formula: Any, cluster_formula: Any, sk: Skeleton, groundings: dict[str, list[str]]
+    label_formula: Any,
+    cluster_formula: Any,
+    sk: Skeleton,
+    groundings: dict[str, list[str]],
+    label_verdicts: dict[int, bool] | None = None,
 ) -> tuple[list[int], dict[tuple[str, str], int]]:
-    """Episodes whose verdicts differ, and per (cluster, label) the number of their steps that disagree."""
+    """Episodes whose verdicts differ, and per (cluster, label) the number of their steps that disagree.
+
+    ``label_verdicts`` memoises the label formula's verdict per episode across calls (refinement
+    changes the cluster traces, never the labels).
+    """
     bad: list[int] = []
     mismatch: dict[tuple[str, str], int] = {}
     sets = {lab: set(cl) for lab, cl in groundings.items()}
+    memo = {} if label_verdicts is None else label_verdicts
     for tr in sk.trajectories:
         if tr.labels is None:
             continue
         label_trace = [set(x) for x in tr.labels]
-        if evaluate_trace(label_formula, label_trace) == evaluate_trace(cluster_formula, [{s} for s in tr.symbols]):
+        verdict = memo.get(tr.episode)
+        if verdict is None:
+            verdict = memo[tr.episode] = evaluate_trace(label_formula, label_trace)
+        if verdict == evaluate_trace(cluster_formula, [{s} for s in tr.symbols]):
             continue
         bad.append(tr.episode)
         for sym, labs in zip(tr.symbols, label_trace, strict=True):

@@ -121,10 +121,12 @@ def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
         raise ValueError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
 
 
-def _parse_preference(text: str, syntax: str, skeleton: Skeleton, ltl_syntax: str) -> tuple[Any, str]:
-    """Parse ``text`` and decide whether it is over clusters or task labels."""
+def _parse_preference(
+    text: str, syntax: str, skeleton: Skeleton, ltl_syntax: str, labels: list[str] | None = None
+) -> tuple[Any, str]:
+    """Parse ``text`` and decide whether it is over clusters or task labels (``labels``: known_labels)."""
     clusters = list(skeleton.alphabet.symbols)
-    labels = known_labels(skeleton)
+    labels = known_labels(skeleton) if labels is None else labels
     if syntax == "clusters":
         vocabulary = clusters
     elif syntax == "labels":
@@ -278,12 +280,13 @@ def _steer_skeleton(
         formula, base, resolved = translation.formula, translation.skeleton, "natural"
         timings["translate"] = 1e3 * (time.perf_counter() - t0)
     else:
-        formula, resolved = _parse_preference(preference, syntax, skeleton, ltl_syntax)
+        labels = known_labels(skeleton)
+        formula, resolved = _parse_preference(preference, syntax, skeleton, ltl_syntax, labels)
         timings["parse"] = 1e3 * (time.perf_counter() - t0)
         if resolved == "labels":
             t1 = time.perf_counter()
             formula, base, grounding = ground_labels(
-                formula, skeleton, threshold=threshold, max_refinements=max_refinements
+                formula, skeleton, threshold=threshold, max_refinements=max_refinements, labels_known=labels
             )
             timings["ground"] = 1e3 * (time.perf_counter() - t1)
     t1 = time.perf_counter()
