@@ -52,6 +52,11 @@ class RestructConfig(PreTrainedConfig):
             collapsed to its mean action, which replaces ``a_prt``, and there is no clamp.
         prototype_loss_weight: weight of the auxiliary behaviour-cloning loss on ``a_prt`` itself,
             which trains the attention directly (the clamp stops gradients outside the list range).
+        list_dropout: during training, each other demonstration's items are dropped from a frame's
+            action list with this probability (the frame's own demonstration is always kept), and
+            the clamp range is taken over the kept items. Steering's replay keeps only the
+            demonstrations that satisfy the preference, so the controller must act well on partial
+            lists; 0 trains on full lists only (attention + clamp mode only).
         loss: ``"mse"`` or ``"l1"`` between the clamped action and the demonstrated one.
 
     Training (used by lerobot-train through the presets):
@@ -88,6 +93,7 @@ class RestructConfig(PreTrainedConfig):
     residual_init_scale: float = 1e-3
     use_attention_clamp: bool = True
     prototype_loss_weight: float = 0.5
+    list_dropout: float = 0.5
     loss: str = "mse"
 
     n_action_steps: int = 1
@@ -121,6 +127,8 @@ class RestructConfig(PreTrainedConfig):
             raise ValueError(f"attention_temperature must be > 0, got {self.attention_temperature}")
         if self.max_list_len < 1:
             raise ValueError(f"max_list_len must be >= 1, got {self.max_list_len}")
+        if not 0.0 <= self.list_dropout < 1.0:
+            raise ValueError(f"list_dropout must be in [0, 1), got {self.list_dropout}")
         if self.skeleton is not None and not isinstance(self.skeleton, dict):
             raise ValueError(
                 f"RestructConfig.skeleton must be the JSON object of a Skeleton (Skeleton.to_json()), "

@@ -249,8 +249,13 @@ def _read_frames(root: str | Path, keys: Sequence[str]) -> tuple[np.ndarray, np.
     return index[order], episode[order], frame[order], x[order]
 
 
-def frame_active_edges(skeleton: Skeleton, tracker: PMMTracker, root: str | Path) -> np.ndarray:
-    """Global frame ``index`` -> active edge id, by replaying every episode (``NO_EDGE`` for unknown indices)."""
+def frame_active_edges(
+    skeleton: Skeleton, tracker: PMMTracker, root: str | Path, with_episodes: bool = False
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """Global frame ``index`` -> active edge id, by replaying every episode (``NO_EDGE`` for unknown indices).
+
+    With ``with_episodes``, also global frame ``index`` -> its episode index (-1 for unknown indices).
+    """
     keys = skeleton.feature_keys
     index, episode, _, x = _read_frames(root, keys)
     if x.shape[1] != skeleton.alphabet.dim:
@@ -263,7 +268,11 @@ def frame_active_edges(skeleton: Skeleton, tracker: PMMTracker, root: str | Path
     bounds = np.flatnonzero(np.diff(episode)) + 1
     for rows in np.split(np.arange(len(index)), bounds):
         table[index[rows]] = tracker.track(z[rows])
-    return table
+    if not with_episodes:
+        return table
+    episodes = np.full(len(table), -1, dtype=np.int64)
+    episodes[index] = episode
+    return table, episodes
 
 
 # ---------------------------------------------------------------------------------------------
@@ -271,7 +280,8 @@ def frame_active_edges(skeleton: Skeleton, tracker: PMMTracker, root: str | Path
 # ---------------------------------------------------------------------------------------------
 def build_list_tensors(skeleton: Skeleton, max_len: int) -> dict[str, Tensor]:
     """Pad every edge's action list: actions ``[E, L, A]``, features ``[E, L, D]``, mask ``[E, L]``,
-    ranges ``[E, A]``, means ``[E, A]``, and the centroid of each edge's symbol ``[E, D]``.
+    source episodes ``[E, L]`` (-1 on padding), ranges ``[E, A]``, means ``[E, A]``, and the centroid
+    of each edge's symbol ``[E, D]``.
 
     An edge with an empty list (edges seen only in non-representative episodes) borrows the
     union of the lists of the edges with the same symbol, else of the edges leaving the same
@@ -300,6 +310,7 @@ def build_list_tensors(skeleton: Skeleton, max_len: int) -> dict[str, Tensor]:
     acts = np.zeros((n_e, n_l, a_dim), np.float32)
     feats = np.zeros((n_e, n_l, dim), np.float32)
     mask = np.zeros((n_e, n_l), bool)
+    episodes = np.full((n_e, n_l), -1, np.int64)
     cents = np.zeros((n_e, dim), np.float32)
     for i, (e, items) in enumerate(lists):
         cent = np.asarray(alphabet.centroids[e.symbol], np.float32)
@@ -308,6 +319,7 @@ def build_list_tensors(skeleton: Skeleton, max_len: int) -> dict[str, Tensor]:
             acts[i, j] = it.action
             feats[i, j] = it.feature if it.feature is not None and len(it.feature) == dim else cent
             mask[i, j] = True
+            episodes[i, j] = it.episode
     big = np.float32(np.finfo(np.float32).max)
     lo = np.where(mask[..., None], acts, big).min(1)
     hi = np.where(mask[..., None], acts, -big).max(1)
@@ -319,6 +331,7 @@ def build_list_tensors(skeleton: Skeleton, max_len: int) -> dict[str, Tensor]:
         "list_min": torch.from_numpy(lo),
         "list_max": torch.from_numpy(hi),
         "list_mean": torch.from_numpy(mean.astype(np.float32)),
+        "list_episode": torch.from_numpy(episodes),
         "edge_centroid": torch.from_numpy(cents),
     }
 
@@ -409,10 +422,12 @@ class RestructPolicy(PreTrainedPolicy):
         nn.init.zeros_(last.bias)
 
         if dataset_meta is not None and getattr(dataset_meta, "root", None) is not None:
-            table = frame_active_edges(self.skeleton, self.tracker, dataset_meta.root)
+            table, episodes = frame_active_edges(self.skeleton, self.tracker, dataset_meta.root, with_episodes=True)
             self.register_buffer("frame_edge", torch.from_numpy(table), persistent=False)
+            self.register_buffer("frame_episode", torch.from_numpy(episodes), persistent=False)
         else:
             self.register_buffer("frame_edge", torch.zeros(0, dtype=torch.long), persistent=False)
+            self.register_buffer("frame_episode", torch.zeros(0, dtype=torch.long), persistent=False)
         self.__dict__["_base"] = None  # not a submodule: the unsteered policy, set by steering
         self.reset()
 
@@ -495,8 +510,14 @@ class RestructPolicy(PreTrainedPolicy):
         emb = self.image_encoder(torch.cat(imgs, dim=0))
         return emb.reshape(n, b, -1).transpose(0, 1).reshape(b, -1)
 
-    def _controller(self, z: Tensor, img: Tensor | None, edge: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """``(a, a_raw, a_prt)`` for normalised features ``z`` ``[B, D]`` under active edges ``edge`` ``[B]``."""
+    def _controller(
+        self, z: Tensor, img: Tensor | None, edge: Tensor, keep: Tensor | None = None
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """``(a, a_raw, a_prt, lo, hi)`` for normalised features ``z`` ``[B, D]`` under active edges ``edge`` ``[B]``.
+
+        ``keep`` ``[B, L]`` restricts each row's list to some of its items (training's list dropout);
+        ``lo``/``hi`` ``[B, A]`` are the clamp range, over the kept items.
+        """
         b = z.shape[0]
         h_both = self.state_encoder(torch.cat([z, self.edge_centroid[edge]], dim=0))
         h, h_c = h_both[:b], h_both[b:]
@@ -504,7 +525,7 @@ class RestructPolicy(PreTrainedPolicy):
         # same state encoder (phi(c_t)), so the offset is zero at the centroid and both terms train phi.
         phi = h if img is None else torch.cat([h, img], dim=-1)
         if self.config.use_attention_clamp:
-            acts, mask = self.list_actions[edge], self.list_mask[edge]
+            acts, mask = self.list_actions[edge], self.list_mask[edge] if keep is None else keep
             if b < self.num_edges:  # fewer rows: gather the items first, then project them
                 keys = self.key(torch.cat([self.list_features[edge], acts], dim=-1))
             else:  # project every list once, then gather
@@ -518,9 +539,32 @@ class RestructPolicy(PreTrainedPolicy):
         extra = [h - h_c] + ([] if img is None else [img]) + [a_prt]
         a_raw = a_prt + self.residual(torch.cat(extra, dim=-1))
         if not self.config.use_attention_clamp:
-            return a_raw, a_raw, a_prt
-        a = torch.maximum(torch.minimum(a_raw, self.list_max[edge]), self.list_min[edge])
-        return a, a_raw, a_prt
+            return a_raw, a_raw, a_prt, a_raw, a_raw
+        if keep is None:
+            lo, hi = self.list_min[edge], self.list_max[edge]
+        else:
+            big = torch.finfo(acts.dtype).max
+            lo = acts.masked_fill(~keep[..., None], big).amin(1)
+            hi = acts.masked_fill(~keep[..., None], -big).amax(1)
+        a = torch.maximum(torch.minimum(a_raw, hi), lo)
+        return a, a_raw, a_prt, lo, hi
+
+    def _list_dropout(self, edge: Tensor, idx: Tensor) -> Tensor | None:
+        """Training's item mask ``[B, L]``: drop each other episode's items with ``list_dropout``.
+
+        The frame's own episode is always kept; a row left with no item keeps its full list.
+        """
+        p = self.config.list_dropout
+        if not self.training or p <= 0 or not self.config.use_attention_clamp or self.frame_episode.numel() == 0:
+            return None
+        mask, eps = self.list_mask[edge], self.list_episode[edge]
+        own = self.frame_episode[idx]
+        n_ep = int(max(int(self.list_episode.max()), int(own.max()))) + 1
+        kept_ep = torch.rand(edge.shape[0], n_ep, device=edge.device) >= p
+        keep = kept_ep.gather(1, eps.clamp(min=0)) | (eps == own[:, None])
+        keep = keep & mask
+        empty = ~keep.any(1)
+        return torch.where(empty[:, None], mask, keep)
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         """Behaviour-cloning loss on a training batch; each frame's active edge is looked up by its ``index``."""
@@ -538,14 +582,14 @@ class RestructPolicy(PreTrainedPolicy):
         if bool((edge < 0).any()):
             raise IndexError("some frames of the batch are not in the dataset restruct replayed at construction")
         z = self._features(batch)
-        a, a_raw, a_prt = self._controller(z, self._image_embedding(batch), edge)
+        a, a_raw, a_prt, lo, hi = self._controller(z, self._image_embedding(batch), edge, self._list_dropout(edge, idx))
         target = batch[ACTION].reshape(a.shape).to(a.dtype)
         dist = F.mse_loss if self.config.loss == "mse" else F.l1_loss
         if self.config.use_attention_clamp:
             # The clamped action can only reach the list's range, so a_raw is trained towards the demo
             # action projected onto that range. (A straight-through clamp on the raw target diverges: for
             # demo actions outside the range it pushes a_raw outwards forever without changing the output.)
-            goal = torch.maximum(torch.minimum(target, self.list_max[edge]), self.list_min[edge])
+            goal = torch.maximum(torch.minimum(target, hi), lo)
             loss_act = dist(a_raw, goal)
         else:
             loss_act = dist(a_raw, target)
@@ -581,8 +625,7 @@ class RestructPolicy(PreTrainedPolicy):
         """Track each env's PMM state, pick the active edge, and return the clamped action ``[B, A]``."""
         z = self._features(batch)
         edge = self._active_edges(z)
-        a, _, _ = self._controller(z, self._image_embedding(batch), edge)
-        return a
+        return self._controller(z, self._image_embedding(batch), edge)[0]
 
     # -- skeleton swaps and steering --------------------------------------------------------------
     def with_skeleton(self, skeleton: Skeleton, keep_base: bool = True) -> RestructPolicy:
