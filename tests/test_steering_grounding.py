@@ -165,3 +165,41 @@ def test_fast_evaluator_agrees_with_the_reference_semantics() -> None:
         for n in (0, 1, 2, 5, 9):
             trace = [{p for p in props if rng.random() < 0.4} for _ in range(n)]
             assert evaluate_trace(f, trace) == evaluate(f, trace), (f, trace)
+
+
+def test_next_free_formulas_ignore_stuttering() -> None:
+    # Grounding evaluates next-free formulas on traces with repeated letters collapsed; that is only
+    # sound because LTLf without X/WX is stutter-insensitive, checked here against the reference.
+    import random
+
+    from lerobot_restruct.logic import next_free
+    from lerobot_restruct.logic.sampling import random_formula
+    from lerobot_restruct.steering.grounding import _collapse_repeats
+
+    rng = random.Random(1)
+    props = ["a", "b", "c"]
+    checked = 0
+    for _ in range(600):
+        f = random_formula(rng, props, max_depth=5)
+        if not next_free(f):
+            continue
+        for n in (1, 3, 8):
+            base = [{p for p in props if rng.random() < 0.4} for _ in range(n)]
+            stuttered = [x for x in base for _ in range(rng.randint(1, 4))]
+            assert _collapse_repeats(stuttered) == _collapse_repeats(base)
+            assert evaluate(f, stuttered) == evaluate(f, _collapse_repeats(stuttered)), (f, stuttered)
+            checked += 1
+    assert checked > 300
+    assert not next_free(parse("F(a & X b)", alphabet=props)) and next_free(parse("a U G b", alphabet=props))
+
+
+def test_counts_after_a_split_are_derived_exactly() -> None:
+    from lerobot_restruct.skeleton import refine_cluster
+    from lerobot_restruct.steering.grounding import _Counts, stored_label_counts
+
+    sk = make_skeleton()
+    cnt = _Counts()
+    child = refine_cluster(sk, "c3", "red_on_green")
+    cnt.refined(sk, child, "c3")
+    assert cnt(child) == stored_label_counts(child)
+    assert set(cnt(child)[0]) == set(child.alphabet.symbols) and "c3" not in cnt(child)[0]

@@ -23,6 +23,7 @@ from .ast import (
     WeakUntil,
     atoms,
     depth,
+    next_free,
     size,
     to_string,
 )
@@ -59,6 +60,7 @@ __all__ = [
     "WeakNext",
     "WeakUntil",
     "atoms",
+    "next_free",
     "compile_dfa",
     "depth",
     "empty_trace_value",

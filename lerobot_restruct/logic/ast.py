@@ -175,6 +175,12 @@ def atoms(f: Formula) -> frozenset[str]:
     return frozenset(n.name for n in _subformulas_postorder(f) if isinstance(n, Atom))
 
 
+def next_free(f: Formula) -> bool:
+    """Whether ``f`` uses no ``X``/``WX``: then it is stutter-insensitive (LTLf without next), i.e.
+    repeating or collapsing consecutive equal letters of a trace never changes its verdict."""
+    return not any(isinstance(n, Next | WeakNext) for n in _subformulas_postorder(f))
+
+
 def size(f: Formula) -> int:
     """The number of operators in ``f`` (atoms and constants count 0)."""
     return sum(1 for n in _subformulas_postorder(f) if isinstance(n, Unary | Binary))

@@ -222,10 +222,9 @@ def _replace(seq: list[str], symbol: str, subs: list[str]) -> list[str]:
 def _refine_alphabet(alpha: Alphabet, symbol: str, subs: list[str], row_group: dict[int, int]) -> Alphabet:
     feature_symbols = [subs[row_group[i] - 1] if i in row_group else s for i, s in enumerate(alpha.feature_symbols)]
     centroids = {k: list(v) for k, v in alpha.centroids.items() if k != symbol}
-    feats = np.asarray(alpha.features, dtype=np.float64).reshape(-1, alpha.dim)
     for g, sub in enumerate(subs, start=1):
-        idx = [r for r, gg in row_group.items() if gg == g]
-        centroids[sub] = feats[idx].mean(0).astype(float).tolist()
+        rows = [alpha.features[r] for r, gg in row_group.items() if gg == g]  # only the split cluster's rows
+        centroids[sub] = np.asarray(rows, dtype=np.float64).reshape(-1, alpha.dim).mean(0).astype(float).tolist()
     parents = dict(alpha.parents)
     parents.update({sub: symbol for sub in subs})
     return Alphabet(
@@ -236,8 +235,8 @@ def _refine_alphabet(alpha: Alphabet, symbol: str, subs: list[str], row_group: d
         mean=list(alpha.mean),
         std=list(alpha.std),
         parents=parents,
-        feature_labels=None if alpha.feature_labels is None else [list(x) for x in alpha.feature_labels],
-        feature_frames=None if alpha.feature_frames is None else [(int(e), int(f)) for e, f in alpha.feature_frames],
+        feature_labels=None if alpha.feature_labels is None else list(alpha.feature_labels),
+        feature_frames=None if alpha.feature_frames is None else list(alpha.feature_frames),
     )
 
 

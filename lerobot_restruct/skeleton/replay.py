@@ -314,16 +314,17 @@ def _own_copy(traj: Trajectory) -> Trajectory:
 
 
 def _copy_alphabet(a: Alphabet) -> Alphabet:
-    # Explicit copies instead of copy.deepcopy: several times faster on thousands of stored rows.
+    # New containers, shared rows: no layer mutates a stored feature or label row in place, and
+    # copying thousands of rows (and collecting them) was a large part of steering latency.
     return Alphabet(
         symbols=list(a.symbols),
         centroids={k: list(v) for k, v in a.centroids.items()},
-        features=[list(f) for f in a.features],
+        features=list(a.features),
         feature_symbols=list(a.feature_symbols),
         mean=list(a.mean),
         std=list(a.std),
         parents=dict(a.parents),
-        feature_labels=None if a.feature_labels is None else [list(x) for x in a.feature_labels],
+        feature_labels=None if a.feature_labels is None else list(a.feature_labels),
         feature_frames=None if a.feature_frames is None else [tuple(x) for x in a.feature_frames],  # type: ignore[misc]
     )
 

@@ -58,6 +58,7 @@ from lerobot_restruct.logic import (
     WeakUntil,
     atoms,
     empty_trace_value,
+    next_free,
     parse,
 )
 from lerobot_restruct.skeleton import Skeleton, SkeletonError, refine_cluster
@@ -172,6 +173,26 @@ class _Counts:
             hit = (sk, stored_label_counts(sk))
             self._memo[id(sk)] = hit
         return hit[1]
+
+    def refined(self, parent: Skeleton, child: Skeleton, symbol: str) -> None:
+        """Memoise ``child``'s counts from ``parent``'s: a split of ``symbol`` changes only its rows."""
+        old = self(parent)
+        alpha = child.alphabet
+        if old is None or alpha.feature_labels is None:
+            return
+        size = {k: v for k, v in old[0].items() if k != symbol}
+        count = {k: dict(v) for k, v in old[1].items() if k != symbol}
+        subs = [x for x in alpha.symbols if x not in size]
+        sub_set = set(subs)
+        for x in subs:
+            size[x], count[x] = 0, {}
+        for sym, labs in zip(alpha.feature_symbols, alpha.feature_labels, strict=True):
+            if sym in sub_set:
+                size[sym] += 1
+                row = count[sym]
+                for lab in set(labs):
+                    row[lab] = row.get(lab, 0) + 1
+        self._memo[id(child)] = (child, (size, count))
 
 
 def label_fractions(
@@ -306,6 +327,7 @@ def ground_labels(
     def split(sk: Skeleton, target: str, label: str) -> Skeleton:
         try:
             out = refine_cluster(sk, target, label)
+            cnt.refined(sk, out, target)
         except SkeletonError as e:
             raise GroundingError(f"splitting cluster {target!r} by task label {label!r} failed: {e}",
                                  label=label, groundable=groundable) from e
@@ -488,6 +510,11 @@ def evaluate_trace(f: Formula, trace: list[set[str]]) -> bool:
     return val(f)[0]
 
 
+def _collapse_repeats(trace: list[Any]) -> list[Any]:
+    """``trace`` with runs of equal consecutive letters collapsed to one."""
+    return [x for i, x in enumerate(trace) if i == 0 or x != trace[i - 1]]
+
+
 def _disagreements(
     label_formula: Any,
     cluster_formula: Any,
@@ -504,14 +531,20 @@ def _disagreements(
     mismatch: dict[tuple[str, str], int] = {}
     sets = {lab: set(cl) for lab, cl in groundings.items()}
     memo = {} if label_verdicts is None else label_verdicts
+    # Without X, LTLf is stutter-insensitive: evaluate on traces with repeats collapsed (phases last
+    # tens of steps, so this is most of grounding's time saved).
+    collapse = next_free(label_formula) and next_free(cluster_formula)
     for tr in sk.trajectories:
         if tr.labels is None:
             continue
         label_trace = [set(x) for x in tr.labels]
         verdict = memo.get(tr.episode)
         if verdict is None:
-            verdict = memo[tr.episode] = evaluate_trace(label_formula, label_trace)
-        if verdict == evaluate_trace(cluster_formula, [{s} for s in tr.symbols]):
+            verdict = memo[tr.episode] = evaluate_trace(
+                label_formula, _collapse_repeats(label_trace) if collapse else label_trace
+            )
+        symbols = _collapse_repeats(tr.symbols) if collapse else tr.symbols
+        if verdict == evaluate_trace(cluster_formula, [{s} for s in symbols]):
             continue
         bad.append(tr.episode)
         for sym, labs in zip(tr.symbols, label_trace, strict=True):
