@@ -52,11 +52,14 @@ class RestructConfig(PreTrainedConfig):
             collapsed to its mean action, which replaces ``a_prt``, and there is no clamp.
         prototype_loss_weight: weight of the auxiliary behaviour-cloning loss on ``a_prt`` itself,
             which trains the attention directly (the clamp stops gradients outside the list range).
-        list_dropout: during training, each other demonstration's items are dropped from a frame's
-            action list with this probability (the frame's own demonstration is always kept), and
-            the clamp range is taken over the kept items. Steering's replay keeps only the
-            demonstrations that satisfy the preference, so the controller must act well on partial
-            lists; 0 trains on full lists only (attention + clamp mode only).
+        list_dropout: during training, each demonstration's items are dropped from a frame's action
+            list with this probability, and the clamp range is taken over the kept items. Steering's
+            replay keeps only the demonstrations that satisfy the preference, so the controller must
+            act well on partial lists; 0: no dropout (attention + clamp mode only).
+        list_leave_one_out: during training, leave each frame's own demonstration out of its action
+            list (else it is always kept), as at test time, where the rollout is never in the lists.
+            Off by default: on seq_push (100 demos, 3000 steps) it lowered base SR from 82.7% to 76.0%
+            and did not help steering (BENCHMARKS.md, "Training for steering").
         loss: ``"mse"`` or ``"l1"`` between the clamped action and the demonstrated one.
 
     Training (used by lerobot-train through the presets):
@@ -94,6 +97,7 @@ class RestructConfig(PreTrainedConfig):
     use_attention_clamp: bool = True
     prototype_loss_weight: float = 0.5
     list_dropout: float = 0.5
+    list_leave_one_out: bool = False
     loss: str = "mse"
 
     n_action_steps: int = 1

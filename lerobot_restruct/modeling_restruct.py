@@ -550,19 +550,26 @@ class RestructPolicy(PreTrainedPolicy):
         return a, a_raw, a_prt, lo, hi
 
     def _list_dropout(self, edge: Tensor, idx: Tensor) -> Tensor | None:
-        """Training's item mask ``[B, L]``: drop each other episode's items with ``list_dropout``.
+        """Training's item mask ``[B, L]`` (``None``: whole lists).
 
-        The frame's own episode is always kept; a row left with no item keeps its full list.
+        With ``list_leave_one_out`` the frame's own demonstration is left out of its list (a rollout
+        is never in the lists it attends over, so the controller must not learn to copy its own
+        frame); each other demonstration is dropped with probability ``list_dropout``. A row left
+        with no item keeps its whole list.
         """
-        p = self.config.list_dropout
-        if not self.training or p <= 0 or not self.config.use_attention_clamp or self.frame_episode.numel() == 0:
+        cfg = self.config
+        p, loo = cfg.list_dropout, cfg.list_leave_one_out
+        if not self.training or not cfg.use_attention_clamp or self.frame_episode.numel() == 0 or (p <= 0 and not loo):
             return None
         mask, eps = self.list_mask[edge], self.list_episode[edge]
-        own = self.frame_episode[idx]
-        n_ep = int(max(int(self.list_episode.max()), int(own.max()))) + 1
-        kept_ep = torch.rand(edge.shape[0], n_ep, device=edge.device) >= p
-        keep = kept_ep.gather(1, eps.clamp(min=0)) | (eps == own[:, None])
-        keep = keep & mask
+        own = eps == self.frame_episode[idx][:, None]
+        if p > 0:
+            n_ep = int(self.list_episode.max()) + 1
+            kept_ep = torch.rand(edge.shape[0], n_ep, device=edge.device) >= p
+            keep = kept_ep.gather(1, eps.clamp(min=0)) & mask
+        else:
+            keep = mask.clone()
+        keep = keep & ~own if loo else keep | (own & mask)
         empty = ~keep.any(1)
         return torch.where(empty[:, None], mask, keep)
 

@@ -185,10 +185,12 @@ def test_forward_loss_and_training_edges(toy_dataset: tuple[Path, Skeleton]) -> 
     assert info["mse"] < first
 
 
-def test_list_dropout_keeps_the_own_episode_and_narrows_the_clamp(toy_dataset: tuple[Path, Skeleton]) -> None:
+@pytest.mark.parametrize("leave_one_out", [True, False])
+def test_list_dropout_and_leave_one_out(toy_dataset: tuple[Path, Skeleton], leave_one_out: bool) -> None:
     root, sk = toy_dataset
     meta = LeRobotDatasetMetadata("local/toy", root=root)
-    p = RestructPolicy(_config(sk, list_dropout=0.6), dataset_stats=meta.stats, dataset_meta=meta)
+    cfg = _config(sk, list_dropout=0.6, list_leave_one_out=leave_one_out)
+    p = RestructPolicy(cfg, dataset_stats=meta.stats, dataset_meta=meta)
     ds = LeRobotDataset("local/toy", root=root)
     assert p.frame_episode.tolist() == [int(ds[i]["episode_index"]) for i in range(len(ds))]
     idx = torch.arange(len(ds))
@@ -198,16 +200,21 @@ def test_list_dropout_keeps_the_own_episode_and_narrows_the_clamp(toy_dataset: t
     p.train()
     torch.manual_seed(0)
     keeps = [p._list_dropout(edge, idx) for _ in range(20)]
-    mask, eps, own = p.list_mask[edge], p.list_episode[edge], p.frame_episode[idx]
+    mask, eps, own_ep = p.list_mask[edge], p.list_episode[edge], p.frame_episode[idx]
+    own = (eps == own_ep[:, None]) & mask
     for keep in keeps:
         assert not (keep & ~mask).any()  # never a padding item
-        has_own = ((eps == own[:, None]) & mask).any(1)
-        assert ((keep & (eps == own[:, None])) == ((eps == own[:, None]) & mask))[has_own].all()
-        assert keep.any(1).all()
-    dropped = torch.stack([(mask & ~k).sum() for k in keeps]).float()
-    assert dropped.mean() > 0  # other demonstrations' items do get dropped
+        assert keep.any(1).all()  # never an empty list
+        if leave_one_out:
+            # The own demo is left out, except in a row that dropout emptied, which falls back to its whole list.
+            fallback = (keep == mask).all(1)
+            assert not (keep & own)[~fallback].any()
+            assert fallback.sum() < len(fallback)
+        else:
+            assert ((keep & own) == own).all()  # the own demo is always kept
+    assert torch.stack([(mask & ~k & ~own).sum() for k in keeps]).float().mean() > 0  # others get dropped
     # The clamp range is over the kept items only: within the full list's range.
-    z = p._features(ds[0] | {"observation.state": torch.stack([ds[i]["observation.state"] for i in range(len(ds))])})
+    z = p._features({"observation.state": torch.stack([ds[i]["observation.state"] for i in range(len(ds))])})
     _, _, _, lo, hi = p._controller(z, None, edge, keeps[0])
     assert (lo >= p.list_min[edge] - 1e-6).all() and (hi <= p.list_max[edge] + 1e-6).all()
     with pytest.raises(ValueError, match="list_dropout"):
