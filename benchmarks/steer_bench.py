@@ -1,11 +1,12 @@
 """Steering latency, from formula to steered skeleton / policy, without a VLM (target: median <= 100 ms).
 
 Usage:
-    python benchmarks/steer_bench.py [--tasks stack_cube,seq_push,...] [--episodes 20] [--repeat 15]
+    python benchmarks/steer_bench.py [--tasks stack_cube,seq_push,...] [--episodes 100] [--repeat 15]
                                      [--cache outputs/steer_bench] [--skeleton NAME=PATH ...] [--no-policy]
 
-For each task of the suite a skeleton is extracted once (``--episodes`` scripted demos,
-state features, ENAP's default extraction) and cached as JSON under ``--cache``; or pass
+For each task of the suite a skeleton is extracted once, as training builds it (``--episodes``
+scripted demos, the extraction settings of ``configs/policy/<task>.json``), and cached as JSON
+under ``--cache``; or pass
 skeletons directly with ``--skeleton name=path`` (a skeleton JSON or a checkpoint folder).
 Then every named preference of the task (LTLf over task labels, so the timing includes
 label grounding and any refinement) is steered with strict, compositional and no replay,
@@ -35,21 +36,33 @@ torch.set_num_threads(1)
 MODES = ("strict", "compositional", "none")
 
 
+REPO = Path(__file__).resolve().parents[1]
+
+
+def task_extraction(task: str) -> dict[str, Any]:
+    """The extraction settings of the task's ready training config (``configs/policy/<task>.json``)."""
+    import json
+
+    path = REPO / "configs" / "policy" / f"{task}.json"
+    if not path.is_file():
+        return {}
+    return dict(json.loads(path.read_text()).get("policy", {}).get("extraction", {}))
+
+
 def suite_skeleton(task: str, episodes: int, cache: Path) -> Skeleton:
-    """The task's skeleton: from the cache, else generated demos -> extraction (then cached)."""
+    """The task's skeleton, as training builds it: ``episodes`` generated demos, the extraction settings
+    of ``configs/policy/<task>.json``; from the cache when it is there (else extracted, then cached)."""
     path = cache / f"{task}_{episodes}.skeleton.json"
     if path.is_file():
         return Skeleton.load(path)
-    from lerobot_restruct.envs import get_task
-    from lerobot_restruct.envs.generate import generate_dataset, load_episodes
-    from lerobot_restruct.skeleton.extract import ExtractionConfig, extract_skeleton
+    from lerobot_restruct.envs.generate import generate_dataset
+    from lerobot_restruct.skeleton.extract import ExtractionConfig, extract_from_dataset
 
     root = cache / f"{task}_{episodes}_dataset"
     if not (root / "meta" / "info.json").is_file():
         generate_dataset(task, episodes, root, seed=0, progress=False)
-    spec = get_task(task)
-    sk = extract_skeleton(load_episodes(root, with_images=False), ExtractionConfig(), label_names=spec.labels,
-                          progress=False)
+    settings = task_extraction(task)
+    sk = extract_from_dataset(root, config=ExtractionConfig(**settings), progress=False)
     cache.mkdir(parents=True, exist_ok=True)
     sk.save(path)
     return sk
@@ -105,7 +118,7 @@ def p90(xs: list[float]) -> float:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", default="stack_cube,seq_push,skill_chain,can_sorting,cone_cover,avoid_strip,peg_insert")
-    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--episodes", type=int, default=100, help="demos per task (the training configs' 100)")
     ap.add_argument("--repeat", type=int, default=15)
     ap.add_argument("--cache", default="outputs/steer_bench")
     ap.add_argument("--skeleton", action="append", default=[], help="NAME=PATH: time this skeleton instead")
