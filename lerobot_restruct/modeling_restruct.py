@@ -165,7 +165,7 @@ class PMMTracker:
         self.state_index = {s: i for i, s in enumerate(self.states)}
         self.initial = self.state_index[pmm.initial]
         edge_id = {e.key: i for i, e in enumerate(pmm.edges)}
-        feats = np.asarray(alphabet.features, dtype=np.float32).reshape(-1, alphabet.dim)
+        feats = alphabet.feature_array()
         feat_syms = np.asarray(alphabet.feature_symbols, dtype=object)
         self.ref_feats: list[np.ndarray | None] = []
         self.ref_edge: list[np.ndarray | None] = []
@@ -381,6 +381,7 @@ class RestructPolicy(PreTrainedPolicy):
         dataset_stats: unused (normalisation happens in the processors and with the alphabet's stats).
         dataset_meta: the training dataset's metadata (``lerobot-train`` passes it): the source for
             extraction and for each training frame's active edge.
+        skeleton: the parsed ``config.skeleton``, when the caller has it (``with_skeleton``).
     """
 
     config_class = RestructConfig
@@ -391,12 +392,15 @@ class RestructPolicy(PreTrainedPolicy):
         config: RestructConfig,
         dataset_stats: dict[str, dict[str, Tensor]] | None = None,
         dataset_meta: Any | None = None,
+        skeleton: Skeleton | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(config)
         config.validate_features()
         self.config = config
-        skeleton = resolve_skeleton(config, dataset_meta)
+        # ``skeleton``: the already-parsed form of ``config.skeleton`` (with_skeleton passes it, so
+        # steering does not parse back the JSON it just wrote).
+        skeleton = resolve_skeleton(config, dataset_meta) if skeleton is None else skeleton
         self._setup_skeleton(skeleton)
 
         cfg = config
@@ -640,7 +644,8 @@ class RestructPolicy(PreTrainedPolicy):
 
         Args:
             skeleton: the new (e.g. steered) skeleton; its feature dimension and action dimension
-                must match this policy's.
+                must match this policy's. The new policy keeps this object (its JSON goes into the
+                new config): do not modify it afterwards.
             keep_base: remember this policy's base (``unsteer()`` returns it).
         """
         skeleton.validate()
@@ -654,7 +659,7 @@ class RestructPolicy(PreTrainedPolicy):
         config = copy.deepcopy(self.config, {id(self.config.skeleton): None})
         config.skeleton = skeleton.to_json()
         config.skeleton_path = None
-        new = type(self)(config)
+        new = type(self)(config, skeleton=skeleton)
         # strict: the parameters do not depend on the skeleton, so every key must match exactly.
         new.load_state_dict({k: v.detach().clone() for k, v in self.state_dict().items()}, strict=True)
         device = next(self.parameters()).device

@@ -52,6 +52,21 @@ class Alphabet:
         self._by_allowed: dict[object, frozenset[str] | None] = {}
         self._feats: np.ndarray | None = None
 
+    def feature_array(self) -> np.ndarray:
+        """The stored features as one ``(N, D)`` float32 array (cached; treat it as read-only)."""
+        if self._feats is None:
+            self._feats = np.asarray(self.features, dtype=np.float32).reshape(-1, self.dim)
+        return self._feats
+
+    def share_feature_array(self, other: Alphabet) -> Alphabet:
+        """Reuse ``other``'s cached feature array when this alphabet stores the very same rows (a copy
+        that shares them); returns ``self``."""
+        if other._feats is not None and len(self.features) == len(other.features) and all(
+            a is b for a, b in zip(self.features, other.features, strict=True)
+        ):
+            self._feats = other._feats
+        return self
+
     @property
     def dim(self) -> int:
         """The feature dimension."""
@@ -91,8 +106,7 @@ class Alphabet:
         """Stored features (and their symbol indices) restricted to ``allowed``; cached per set."""
         ref = self._cache.get(allowed)
         if ref is None:
-            if self._feats is None:
-                self._feats = np.asarray(self.features, dtype=np.float32).reshape(-1, self.dim)
+            self.feature_array()
             sym_idx = np.asarray([self.symbols.index(s) for s in self.feature_symbols], dtype=np.int64)
             if allowed is None:
                 mask = np.ones(len(sym_idx), dtype=bool)

@@ -237,7 +237,7 @@ def _refine_alphabet(alpha: Alphabet, symbol: str, subs: list[str], row_group: d
         parents=parents,
         feature_labels=None if alpha.feature_labels is None else list(alpha.feature_labels),
         feature_frames=None if alpha.feature_frames is None else list(alpha.feature_frames),
-    )
+    ).share_feature_array(alpha)
 
 
 def _copy_items(items: list[ActionItem]) -> list[ActionItem]:

@@ -326,7 +326,7 @@ def _copy_alphabet(a: Alphabet) -> Alphabet:
         parents=dict(a.parents),
         feature_labels=None if a.feature_labels is None else list(a.feature_labels),
         feature_frames=None if a.feature_frames is None else [tuple(x) for x in a.feature_frames],  # type: ignore[misc]
-    )
+    ).share_feature_array(a)
 
 
 def _steered_pmm(
