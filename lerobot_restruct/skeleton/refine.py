@@ -146,7 +146,7 @@ def refine_cluster(
         if alpha.feature_frames is None
         else {tuple(alpha.feature_frames[r]): g for r, g in row_group.items()}
     )
-    member_feats = np.asarray([alpha.features[r] for r in rows], dtype=np.float64).reshape(-1, alpha.dim)
+    member_feats = alpha.feature_array()[rows].astype(np.float64)  # the rows are float32 values
     member_groups = np.asarray(groups)
     trajectories = [
         _refine_trajectory(tr, symbol, subs, label, frame_group, member_feats, member_groups)
@@ -164,9 +164,9 @@ def refine_cluster(
         }
     )
     meta["refinements"] = history
-    # The action items are the input's, already validated: check the new topology only.
+    # Items and paths are the input's (validated), with the symbol renamed in both: check the topology.
     return Skeleton(new_pmm, new_alpha, trajectories, label_table, list(skeleton.feature_keys), meta).validate(
-        check_actions=False
+        deep=False
     )
 
 
@@ -222,9 +222,10 @@ def _replace(seq: list[str], symbol: str, subs: list[str]) -> list[str]:
 def _refine_alphabet(alpha: Alphabet, symbol: str, subs: list[str], row_group: dict[int, int]) -> Alphabet:
     feature_symbols = [subs[row_group[i] - 1] if i in row_group else s for i, s in enumerate(alpha.feature_symbols)]
     centroids = {k: list(v) for k, v in alpha.centroids.items() if k != symbol}
+    feats = alpha.feature_array()
     for g, sub in enumerate(subs, start=1):
-        rows = [alpha.features[r] for r, gg in row_group.items() if gg == g]  # only the split cluster's rows
-        centroids[sub] = np.asarray(rows, dtype=np.float64).reshape(-1, alpha.dim).mean(0).astype(float).tolist()
+        idx = [r for r, gg in row_group.items() if gg == g]  # only the split cluster's rows
+        centroids[sub] = feats[idx].astype(np.float64).mean(0).astype(float).tolist()
     parents = dict(alpha.parents)
     parents.update({sub: symbol for sub in subs})
     return Alphabet(

@@ -41,18 +41,21 @@ class Skeleton:
     feature_keys: list[str] = field(default_factory=list)
     meta: dict[str, Any] = field(default_factory=dict)
 
-    def validate(self, check_actions: bool = True) -> Skeleton:
+    def validate(self, deep: bool = True) -> Skeleton:
         """Check the structure; raise ``SkeletonError`` naming the first problem found.
 
-        ``check_actions=False``: see ``PMM.validate``.
+        ``deep=False`` checks the PMM's topology and the alphabet only, not every action value or
+        every trajectory's path: for transformations that keep those valid by construction
+        (a refinement renames a symbol in both the edges and the trajectories).
         """
-        self.pmm.validate(check_actions)
+        self.pmm.validate(check_actions=deep)
         self.alphabet.validate()
         missing = sorted(set(self.pmm.alphabet) - set(self.alphabet.symbols))
         if missing:
             raise SkeletonError(f"PMM symbols {missing} are not in the alphabet {self.alphabet.symbols}")
-        for traj in self.trajectories:
-            traj.validate(self.pmm)
+        if deep:
+            for traj in self.trajectories:
+                traj.validate(self.pmm)
         return self
 
     def copy(self) -> Skeleton:

@@ -534,20 +534,30 @@ def _disagreements(
     # Without X, LTLf is stutter-insensitive: evaluate on traces with repeats collapsed (phases last
     # tens of steps, so this is most of grounding's time saved).
     collapse = next_free(label_formula) and next_free(cluster_formula)
+    by_trace: dict[tuple[str, ...], bool] = {}
+    by_labels: dict[tuple[tuple[str, ...], ...], bool] = {}
     for tr in sk.trajectories:
         if tr.labels is None:
             continue
-        label_trace = [set(x) for x in tr.labels]
         verdict = memo.get(tr.episode)
         if verdict is None:
-            verdict = memo[tr.episode] = evaluate_trace(
-                label_formula, _collapse_repeats(label_trace) if collapse else label_trace
-            )
-        symbols = _collapse_repeats(tr.symbols) if collapse else tr.symbols
-        if verdict == evaluate_trace(cluster_formula, [{s} for s in symbols]):
+            label_trace = [set(x) for x in tr.labels]
+            if collapse:
+                label_trace = _collapse_repeats(label_trace)
+            key = tuple(tuple(sorted(x)) for x in label_trace)
+            verdict = by_labels.get(key)
+            if verdict is None:
+                verdict = by_labels[key] = evaluate_trace(label_formula, label_trace)
+            memo[tr.episode] = verdict
+        symbols = tuple(_collapse_repeats(tr.symbols) if collapse else tr.symbols)
+        # Few distinct cluster traces recur across many trajectories: evaluate each once.
+        cluster_verdict = by_trace.get(symbols)
+        if cluster_verdict is None:
+            cluster_verdict = by_trace[symbols] = evaluate_trace(cluster_formula, [{s} for s in symbols])
+        if verdict == cluster_verdict:
             continue
         bad.append(tr.episode)
-        for sym, labs in zip(tr.symbols, label_trace, strict=True):
+        for sym, labs in zip(tr.symbols, tr.labels, strict=True):
             for lab, clusters in sets.items():
                 if (lab in labs) != (sym in clusters):
                     mismatch[(sym, lab)] = mismatch.get((sym, lab), 0) + 1
