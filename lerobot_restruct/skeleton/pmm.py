@@ -26,9 +26,12 @@ class SkeletonError(ValueError):
     """A skeleton (PMM, trajectory, alphabet) is malformed; the message says where and how to fix it."""
 
 
-@dataclass
+@dataclass(frozen=True)
 class ActionItem:
     """One entry of an edge's action list: a demonstrated action and the frame it came from.
+
+    Frozen, and never modified in place: copies of a skeleton (refinement, product, replay) share
+    their items, which keeps steering fast on skeletons with tens of thousands of items.
 
     Attributes:
         action: the action vector taken at that frame.

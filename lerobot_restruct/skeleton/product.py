@@ -21,7 +21,7 @@ from collections import deque
 from collections.abc import Iterable
 
 from ..logic.dfa import DFA
-from .pmm import PMM, ActionItem, Edge, SkeletonError
+from .pmm import PMM, Edge, SkeletonError
 
 PRODUCT_SEPARATOR = "|s"
 
@@ -115,8 +115,8 @@ def product_accepting(pmm: PMM, dfa: DFA, states: Iterable[tuple[str, int]]) -> 
 def product(pmm: PMM, dfa: DFA) -> PMM:
     """The synchronous product ``pmm x dfa`` (Definition 2.2), reachable and live part only.
 
-    Each product edge keeps the probability and (a copy of) the action list of the PMM
-    edge it comes from; the product copies of one PMM edge share their (read-only) items.
+    Each product edge keeps the probability and (a new list of the items of) the action list of
+    the PMM edge it comes from; items are shared, read-only.
     ``accepting`` is ``Q x F`` restricted to the built states (see ``product_accepting``). The
     inputs are not changed.
 
@@ -125,20 +125,12 @@ def product(pmm: PMM, dfa: DFA) -> PMM:
     """
     states, edges = product_graph(pmm, dfa)
     base = {e.key: e.actions for e in pmm.edges}
-    # Each base item is copied once; its product copies share the copy (a product of a DFA
-    # with n states would otherwise copy every action list up to n times).
-    copies: dict[tuple[str, str, str], list[ActionItem]] = {}
+    # Product edges get new lists of the base edge's items: no layer mutates an ActionItem in place
+    # (replay and extraction build new ones), and copying every item of every product copy of an
+    # edge was most of the "w/o Replay" steering time on large skeletons.
     out = []
     for src, sym, dst, p in edges:
-        key = (src[0], sym, dst[0])
-        items = copies.get(key)
-        if items is None:
-            items = copies[key] = [_copy_item(a) for a in base[key]]
+        items = base[(src[0], sym, dst[0])]
         out.append(Edge(product_state_name(*src), sym, product_state_name(*dst), p, list(items)))
     names = [product_state_name(*n) for n in states]
     return PMM(names, list(pmm.alphabet), names[0], out, product_accepting(pmm, dfa, states))
-
-
-def _copy_item(a: ActionItem) -> ActionItem:
-    # Faster than copy.deepcopy for the thousands of items an action list holds.
-    return ActionItem(list(a.action), a.episode, a.frame, None if a.feature is None else list(a.feature))
