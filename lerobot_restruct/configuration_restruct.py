@@ -55,7 +55,10 @@ class RestructConfig(PreTrainedConfig):
         list_dropout: during training, each demonstration's items are dropped from a frame's action
             list with this probability, and the clamp range is taken over the kept items. Steering's
             replay keeps only the demonstrations that satisfy the preference, so the controller must
-            act well on partial lists; 0: no dropout (attention + clamp mode only).
+            act well on partial lists (attention + clamp mode only). Default 0 (the paper's training):
+            0.5 raised seq_push's base SR (67% -> 83%) and is set in the peg_insert and seq_push
+            configs, but on the demo's stack_cube run (100 demos, 500 steps) it took base SR from
+            100% to 0% (BENCHMARKS.md, "Policy, second stop").
         list_leave_one_out: during training, leave each frame's own demonstration out of its action
             list (else it is always kept), as at test time, where the rollout is never in the lists.
             Off by default: on seq_push (100 demos, 3000 steps) it lowered base SR from 82.7% to 76.0%
@@ -96,7 +99,7 @@ class RestructConfig(PreTrainedConfig):
     residual_init_scale: float = 1e-3
     use_attention_clamp: bool = True
     prototype_loss_weight: float = 0.5
-    list_dropout: float = 0.5
+    list_dropout: float = 0.0
     list_leave_one_out: bool = False
     loss: str = "mse"
 
