@@ -366,6 +366,55 @@ def _steered_skeleton(
     )
 
 
+def _assemble(
+    skeleton: Skeleton,
+    base: PMM,
+    dfa: DFA,
+    order: list[ProductNode],
+    edges: list[tuple[ProductNode, str, ProductNode, float]],
+    actions: dict[tuple[str, str, str], list[ActionItem]],
+    trajectories: list[Trajectory],
+    accepted: list[int],
+    rejected: list[Rejection],
+    mode: str,
+    kind: str,
+    product_size: tuple[int, int],
+    join: str | None = None,
+    extra: dict[str, Any] | None = None,
+) -> ReplayResult:
+    """The steered skeleton and its ``ReplayResult``, shared by the replay modes.
+
+    ``edges`` are the product edges over ``base`` (in ``order``'s state order); those named in
+    ``actions`` (product state names -> their action list) are kept, with probabilities from the
+    lists' lengths, and the others reported pruned. ``product_size`` is the (states, edges) count
+    reported, ``kind`` what the stored trajectories are (see ``_record``).
+    """
+    all_keys = [(product_state_name(*a), sym, product_state_name(*b)) for a, sym, b, _ in edges]
+    kept = [k for k in all_keys if k in actions]
+    pruned = [k for k in all_keys if k not in actions]
+    counts: Counter[tuple[str, str, str]] = Counter({k: len(v) for k, v in actions.items()})
+    pmm = _steered_pmm(base, dfa, order, kept, counts)
+    for e in pmm.edges:
+        e.actions = list(actions[e.key])
+    n_states, n_edges = product_size
+    record = _record(dfa, mode, pmm, n_states, n_edges, accepted, rejected, len(pruned), kind)
+    if join is not None:
+        record["join"] = join
+    record.update(extra or {})
+    return ReplayResult(
+        skeleton=_steered_skeleton(skeleton, pmm, trajectories, record),
+        accepted=accepted,
+        rejected=rejected,
+        pruned_edges=pruned,
+        dfa_states=dfa.num_states,
+        product_states=n_states,
+        product_edges=n_edges,
+        mode=mode,
+        segments=len(trajectories),
+        join=join or "",
+    )
+
+
 def _record(dfa: DFA, mode: str, result_pmm: PMM, n_prod: int, n_edges: int, accepted: list[int],
             rejected: list[Rejection], pruned: int, trajectories: str) -> dict[str, Any]:
     return {
@@ -486,26 +535,9 @@ def _strict(
                 steps[key] = [item]
             else:
                 found.append(item)
-    counts: Counter[tuple[str, str, str]] = Counter({k: len(v) for k, v in steps.items()})
-    all_keys = [(product_state_name(*a), sym, product_state_name(*b)) for a, sym, b, _ in pedges]
-    kept = [k for k in all_keys if k in steps]
-    pruned = [k for k in all_keys if k not in steps]
-    pmm = _steered_pmm(skeleton.pmm, dfa, order, kept, counts)
-    for e in pmm.edges:
-        e.actions = steps[e.key]
     accepted = [traj.episode for traj, _ in runs]
-    record = _record(dfa, "strict", pmm, len(order), len(pedges), accepted, rejected, len(pruned), "accepted")
-    return ReplayResult(
-        skeleton=_steered_skeleton(skeleton, pmm, trajectories, record),
-        accepted=accepted,
-        rejected=rejected,
-        pruned_edges=pruned,
-        dfa_states=dfa.num_states,
-        product_states=len(order),
-        product_edges=len(pedges),
-        mode="strict",
-        segments=len(trajectories),
-    )
+    return _assemble(skeleton, skeleton.pmm, dfa, order, pedges, steps, trajectories, accepted, rejected,
+                     "strict", "accepted", (len(order), len(pedges)))
 
 
 def _compositional(
@@ -561,31 +593,15 @@ def _compositional(
                 steps.setdefault(key, []).append(
                     ActionItem(tr.actions[t], tr.episode, tr.frames[t], None if feats is None else feats[t])
                 )
-    kept_names = {(product_state_name(*a), sym, product_state_name(*b)): (a[0], sym, b[0]) for a, sym, b in kept_keys}
-    counts: Counter[tuple[str, str, str]] = Counter({k: len(steps[b]) for k, b in kept_names.items()})
+    # A kept product edge's list is its PMM edge's demonstrated steps (shared by its product copies).
+    actions = {
+        (product_state_name(*a), sym, product_state_name(*b)): steps[(a[0], sym, b[0])] for a, sym, b in kept_keys
+    }
     # Pruned: every edge of the full product that the stitched graph does not keep.
     full_order, full_edges = product_graph(base, dfa, live)
-    all_keys = [(product_state_name(*a), sym, product_state_name(*b)) for a, sym, b, _ in full_edges]
-    kept = [k for k in all_keys if k in kept_names]
-    pruned = [k for k in all_keys if k not in kept_names]
-    pmm = _steered_pmm(base, dfa, full_order, kept, counts)
-    for e in pmm.edges:
-        e.actions = list(steps[kept_names[e.key]])
     accepted = sorted({seg.episode for seg in segments})
-    record = _record(dfa, "compositional", pmm, n_prod, n_prod_edges, accepted, rejected, len(pruned), "segments")
-    record["join"] = "state"
-    return ReplayResult(
-        skeleton=_steered_skeleton(skeleton, pmm, segments, record),
-        accepted=accepted,
-        rejected=rejected,
-        pruned_edges=pruned,
-        dfa_states=dfa.num_states,
-        product_states=n_prod,
-        product_edges=n_prod_edges,
-        mode="compositional",
-        segments=len(segments),
-        join="state",
-    )
+    return _assemble(skeleton, base, dfa, full_order, full_edges, actions, segments, accepted, rejected,
+                     "compositional", "segments", (n_prod, n_prod_edges), join="state")
 
 
 def _segments(
@@ -898,30 +914,9 @@ def _phase_compositional(
                     name = names[key] = (product_state_name(*key[0]), key[1], product_state_name(*key[2]))
                 steps.setdefault(name, []).append(item)
     segments = [seg for tr, rows in zip(qtrajs, useful, strict=True) for seg in _useful_segments(tr, rows)]
-    counts: Counter[tuple[str, str, str]] = Counter({k: len(v) for k, v in steps.items()})
-    all_keys = [(product_state_name(*a), sym, product_state_name(*b)) for a, sym, b, _ in qedges]
-    kept_names = set(names.values())
-    kept_list = [k for k in all_keys if k in kept_names]
-    pruned = [k for k in all_keys if k not in kept_names]
-    pmm = _steered_pmm(qpmm, dfa, order, kept_list, counts)
-    for e in pmm.edges:
-        e.actions = steps[e.key]
     accepted = sorted({seg.episode for seg in segments})
-    record = _record(dfa, "compositional", pmm, len(order), len(qedges), accepted, rejected, len(pruned), "segments")
-    record["join"] = "phase"
-    record["phases"] = len(qpmm.states)
-    return ReplayResult(
-        skeleton=_steered_skeleton(skeleton, pmm, segments, record),
-        accepted=accepted,
-        rejected=rejected,
-        pruned_edges=pruned,
-        dfa_states=dfa.num_states,
-        product_states=len(order),
-        product_edges=len(qedges),
-        mode="compositional",
-        segments=len(segments),
-        join="phase",
-    )
+    return _assemble(skeleton, qpmm, dfa, order, qedges, steps, segments, accepted, rejected, "compositional",
+                     "segments", (len(order), len(qedges)), join="phase", extra={"phases": len(qpmm.states)})
 
 
 def product_without_replay(skeleton: Skeleton, dfa: DFA) -> ReplayResult:
