@@ -559,17 +559,7 @@ def _compositional(
     if base.accepting is not None:
         ends &= set(base.accepting)
     targets = {n for n in order if n[1] in dfa.accepting and n[0] in ends}
-    preds: dict[ProductNode, list[ProductNode]] = {}
-    for a, _, b, _ in dedges:
-        preds.setdefault(b, []).append(a)
-    coreach = set(targets)
-    queue = deque(targets)
-    while queue:
-        b = queue.popleft()
-        for a in preds.get(b, ()):
-            if a not in coreach:
-                coreach.add(a)
-                queue.append(a)
+    coreach = _coreachable(targets, {(a, sym, b) for a, sym, b, _ in dedges})
     if order[0] not in coreach:
         raise SteeringError(_no_success_message(dfa, rejected, len(trajs), "compositional"), rejected)
     kept_keys: set[ProductKey] = {(a, sym, b) for a, sym, b, _ in dedges if a in coreach and b in coreach}
@@ -725,32 +715,28 @@ def _with_states(traj: Trajectory, states: list[str]) -> Trajectory:
     return Trajectory(traj.episode, traj.symbols, states, traj.actions, traj.frames, traj.features, traj.labels)
 
 
-def _reachable(start: ProductNode, keys: set[ProductKey]) -> set[ProductNode]:
-    succ: dict[ProductNode, list[ProductNode]] = {}
+def _closure(starts: set[ProductNode], keys: set[ProductKey], backward: bool = False) -> set[ProductNode]:
+    """The product states reachable from ``starts`` over the edges ``keys`` (against them if ``backward``)."""
+    nxt: dict[ProductNode, list[ProductNode]] = {}
     for a, _, b in keys:
-        succ.setdefault(a, []).append(b)
-    seen = {start}
-    queue = deque([start])
+        src, dst = (b, a) if backward else (a, b)
+        nxt.setdefault(src, []).append(dst)
+    seen = set(starts)
+    queue = deque(starts)
     while queue:
-        for b in succ.get(queue.popleft(), ()):
-            if b not in seen:
-                seen.add(b)
-                queue.append(b)
+        for n in nxt.get(queue.popleft(), ()):
+            if n not in seen:
+                seen.add(n)
+                queue.append(n)
     return seen
+
+
+def _reachable(start: ProductNode, keys: set[ProductKey]) -> set[ProductNode]:
+    return _closure({start}, keys)
 
 
 def _coreachable(targets: set[ProductNode], keys: set[ProductKey]) -> set[ProductNode]:
-    preds: dict[ProductNode, list[ProductNode]] = {}
-    for a, _, b in keys:
-        preds.setdefault(b, []).append(a)
-    seen = set(targets)
-    queue = deque(targets)
-    while queue:
-        for a in preds.get(queue.popleft(), ()):
-            if a not in seen:
-                seen.add(a)
-                queue.append(a)
-    return seen
+    return _closure(targets, keys, backward=True)
 
 
 def _useful_steps(
