@@ -146,16 +146,23 @@ def known_labels(skeleton: Skeleton) -> list[str]:
     return sorted(labels)
 
 
-def stored_label_counts(skeleton: Skeleton) -> tuple[dict[str, int], dict[str, dict[str, int]]] | None:
-    """``(size[symbol], count[symbol][label])`` over the stored features, or ``None`` without stored labels."""
+def stored_label_counts(
+    skeleton: Skeleton, symbols: Iterable[str] | None = None
+) -> tuple[dict[str, int], dict[str, dict[str, int]]] | None:
+    """``(size[symbol], count[symbol][label])`` over the stored features, or ``None`` without stored labels.
+
+    ``symbols``: count only these symbols' rows (default: every symbol of the alphabet).
+    """
     alpha = skeleton.alphabet
     if alpha.feature_labels is None:
         return None
-    size: dict[str, int] = {s: 0 for s in alpha.symbols}
-    size.update(Counter(alpha.feature_symbols))
+    names = list(alpha.symbols if symbols is None else symbols)
+    wanted = set(names)
+    size: dict[str, int] = {s: 0 for s in names}
+    size.update(Counter(sym for sym in alpha.feature_symbols if sym in wanted))
     pairs = Counter((sym, lab) for sym, labs in zip(alpha.feature_symbols, alpha.feature_labels, strict=True)
-                    for lab in set(labs))
-    count: dict[str, dict[str, int]] = {s: {} for s in alpha.symbols}
+                    if sym in wanted for lab in set(labs))
+    count: dict[str, dict[str, int]] = {s: {} for s in names}
     for (sym, lab), n in pairs.items():
         count[sym][lab] = n
     return size, count
@@ -177,21 +184,15 @@ class _Counts:
     def refined(self, parent: Skeleton, child: Skeleton, symbol: str) -> None:
         """Memoise ``child``'s counts from ``parent``'s: a split of ``symbol`` changes only its rows."""
         old = self(parent)
-        alpha = child.alphabet
-        if old is None or alpha.feature_labels is None:
+        if old is None:
             return
         size = {k: v for k, v in old[0].items() if k != symbol}
         count = {k: dict(v) for k, v in old[1].items() if k != symbol}
-        subs = [x for x in alpha.symbols if x not in size]
-        sub_set = set(subs)
-        for x in subs:
-            size[x], count[x] = 0, {}
-        for sym, labs in zip(alpha.feature_symbols, alpha.feature_labels, strict=True):
-            if sym in sub_set:
-                size[sym] += 1
-                row = count[sym]
-                for lab in set(labs):
-                    row[lab] = row.get(lab, 0) + 1
+        fresh = stored_label_counts(child, [x for x in child.alphabet.symbols if x not in size])
+        if fresh is None:
+            return
+        size.update(fresh[0])
+        count.update(fresh[1])
         self._memo[id(child)] = (child, (size, count))
 
 
