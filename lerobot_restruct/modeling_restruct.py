@@ -478,6 +478,7 @@ class RestructPolicy(PreTrainedPolicy):
             # Non-persistent: the skeleton (config.json) is the single source of these tensors.
             self.register_buffer(name, t, persistent=False)
         self.num_edges = len(skeleton.pmm.edges)
+        self.num_list_episodes = int(tensors["list_episode"].max()) + 1  # list dropout's draw size
 
     # -- LeRobot API -----------------------------------------------------------------------------
     def get_optim_params(self) -> Any:
@@ -568,8 +569,7 @@ class RestructPolicy(PreTrainedPolicy):
         mask, eps = self.list_mask[edge], self.list_episode[edge]
         own = eps == self.frame_episode[idx][:, None]
         if p > 0:
-            n_ep = int(self.list_episode.max()) + 1
-            kept_ep = torch.rand(edge.shape[0], n_ep, device=edge.device) >= p
+            kept_ep = torch.rand(edge.shape[0], self.num_list_episodes, device=edge.device) >= p
             keep = kept_ep.gather(1, eps.clamp(min=0)) & mask
         else:
             keep = mask.clone()
