@@ -63,6 +63,12 @@ class RestructConfig(PreTrainedConfig):
             list (else it is always kept), as at test time, where the rollout is never in the lists.
             Off by default: on seq_push (100 demos, 3000 steps) it lowered base SR from 82.7% to 76.0%
             and did not help steering (BENCHMARKS.md, "Training for steering").
+        list_same_behaviour: during training, the probability that a frame's action list keeps only
+            the items of demonstrations with the same behaviour as the frame's own (the same order in
+            which the dataset's labels first hold; see ``skeleton.behaviour_signature``), on top of
+            ``list_dropout``. Steering's replay leaves the lists of one behaviour; trained only on
+            lists of all behaviours, the controller picks the behaviour from the state and ignores
+            the list, so steering cannot move it. Default 0 (the paper's training).
         loss: ``"mse"`` or ``"l1"`` between the clamped action and the demonstrated one.
 
     Training (used by lerobot-train through the presets):
@@ -101,6 +107,7 @@ class RestructConfig(PreTrainedConfig):
     prototype_loss_weight: float = 0.5
     list_dropout: float = 0.0
     list_leave_one_out: bool = False
+    list_same_behaviour: float = 0.0
     loss: str = "mse"
 
     n_action_steps: int = 1
@@ -136,6 +143,8 @@ class RestructConfig(PreTrainedConfig):
             raise ValueError(f"max_list_len must be >= 1, got {self.max_list_len}")
         if not 0.0 <= self.list_dropout < 1.0:
             raise ValueError(f"list_dropout must be in [0, 1), got {self.list_dropout}")
+        if not 0.0 <= self.list_same_behaviour <= 1.0:
+            raise ValueError(f"list_same_behaviour must be in [0, 1], got {self.list_same_behaviour}")
         if self.skeleton is not None and not isinstance(self.skeleton, dict):
             raise ValueError(
                 f"RestructConfig.skeleton must be the JSON object of a Skeleton (Skeleton.to_json()), "

@@ -36,7 +36,7 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor, nn
 
 from .configuration_restruct import RestructConfig
-from .skeleton import Skeleton, SkeletonError
+from .skeleton import Skeleton, SkeletonError, behaviour_signature
 
 logger = logging.getLogger(__name__)
 
@@ -275,6 +275,38 @@ def frame_active_edges(
     return table, episodes
 
 
+def episode_behaviour_groups(root: str | Path, skeleton: Skeleton, frame_edge: np.ndarray) -> np.ndarray:
+    """Episode index -> behaviour group id (-1 for indices with no episode), for ``list_same_behaviour``.
+
+    Two episodes are in one group when their :func:`behaviour_signature` is the same: the order in
+    which the dataset's per-frame ``labels`` first hold, or, for a dataset without labels, the order
+    in which the skeleton's symbols first occur on the episode's active edges (``frame_edge``).
+    """
+    import pyarrow.parquet as pq
+
+    root = Path(root)
+    info = json.loads((root / "meta" / "info.json").read_text()) if (root / "meta" / "info.json").is_file() else {}
+    names = list(info.get("features", {}).get("labels", {}).get("names") or [])
+    files = sorted(root.glob("data/*/*.parquet"))
+    cols = ["index", "episode_index", "frame_index"] + (["labels"] if names else [])
+    table = pq.ParquetDataset(files).read(columns=cols).to_pandas().sort_values(["episode_index", "frame_index"])
+    episode = table["episode_index"].to_numpy()
+    if names:
+        hot = np.stack(table["labels"].to_numpy()) > 0.5
+        steps = [frozenset(n for n, h in zip(names, row, strict=True) if h) for row in hot]
+    else:
+        symbols = [e.symbol for e in skeleton.pmm.edges]
+        edges = frame_edge[table["index"].to_numpy()]
+        steps = [frozenset() if int(e) < 0 else frozenset([symbols[int(e)]]) for e in edges]
+    groups = np.full(int(episode.max()) + 1, -1, dtype=np.int64)
+    ids: dict[tuple[str, ...], int] = {}
+    bounds = np.flatnonzero(np.diff(episode)) + 1
+    for rows in np.split(np.arange(len(episode)), bounds):
+        sig = behaviour_signature([steps[r] for r in rows])
+        groups[episode[rows[0]]] = ids.setdefault(sig, len(ids))
+    return groups
+
+
 # ---------------------------------------------------------------------------------------------
 # Action lists as padded tensors
 # ---------------------------------------------------------------------------------------------
@@ -405,9 +437,7 @@ class RestructPolicy(PreTrainedPolicy):
 
         cfg = config
         d, a = self.feature_dim, self.action_dim
-        self.image_keys = (
-            sorted(cfg.image_features) if cfg.use_images and cfg.input_features else []
-        )
+        self.image_keys = sorted(cfg.image_features) if cfg.use_images and cfg.input_features else []
         self.state_encoder = _mlp(d, cfg.encoder_hidden_dims, cfg.embed_dim, cfg.dropout)
         img_dim = 0
         if self.image_keys:
@@ -429,9 +459,16 @@ class RestructPolicy(PreTrainedPolicy):
             table, episodes = frame_active_edges(self.skeleton, self.tracker, dataset_meta.root, with_episodes=True)
             self.register_buffer("frame_edge", torch.from_numpy(table), persistent=False)
             self.register_buffer("frame_episode", torch.from_numpy(episodes), persistent=False)
+            groups = (
+                episode_behaviour_groups(dataset_meta.root, self.skeleton, table)
+                if cfg.list_same_behaviour > 0
+                else np.zeros(0, dtype=np.int64)
+            )
+            self.register_buffer("episode_group", torch.from_numpy(groups), persistent=False)
         else:
             self.register_buffer("frame_edge", torch.zeros(0, dtype=torch.long), persistent=False)
             self.register_buffer("frame_episode", torch.zeros(0, dtype=torch.long), persistent=False)
+            self.register_buffer("episode_group", torch.zeros(0, dtype=torch.long), persistent=False)
         self.__dict__["_base"] = None  # not a submodule: the unsteered policy, set by steering
         self.reset()
 
@@ -467,8 +504,7 @@ class RestructPolicy(PreTrainedPolicy):
         out = self.config.output_features or {}
         if ACTION in out and int(np.prod(out[ACTION].shape)) != self.action_dim:
             raise SkeletonError(
-                f"the skeleton's actions have {self.action_dim} dims but the policy outputs "
-                f"{tuple(out[ACTION].shape)}"
+                f"the skeleton's actions have {self.action_dim} dims but the policy outputs {tuple(out[ACTION].shape)}"
             )
         self.tracker = PMMTracker(skeleton)
         tensors = build_list_tensors(skeleton, self.config.max_list_len)
@@ -563,16 +599,28 @@ class RestructPolicy(PreTrainedPolicy):
         with no item keeps its whole list.
         """
         cfg = self.config
-        p, loo = cfg.list_dropout, cfg.list_leave_one_out
-        if not self.training or not cfg.use_attention_clamp or self.frame_episode.numel() == 0 or (p <= 0 and not loo):
+        p, loo, p_same = cfg.list_dropout, cfg.list_leave_one_out, cfg.list_same_behaviour
+        if not self.training or not cfg.use_attention_clamp or self.frame_episode.numel() == 0:
+            return None
+        if p <= 0 and not loo and p_same <= 0:
             return None
         mask, eps = self.list_mask[edge], self.list_episode[edge]
-        own = eps == self.frame_episode[idx][:, None]
+        own_ep = self.frame_episode[idx]
+        own = eps == own_ep[:, None]
         if p > 0:
             kept_ep = torch.rand(edge.shape[0], self.num_list_episodes, device=edge.device) >= p
             keep = kept_ep.gather(1, eps.clamp(min=0)) & mask
         else:
             keep = mask.clone()
+        if p_same > 0 and self.episode_group.numel() > 0:
+            # Steering's replay keeps the demonstrations of the preferred behaviour: some rows see
+            # only the items of their own behaviour group, so the controller learns to follow a
+            # list that holds one behaviour instead of choosing one from the state alone.
+            groups = self.episode_group
+            item_group = torch.where(eps >= 0, groups[eps.clamp(min=0, max=groups.numel() - 1)], -2)
+            same = item_group == groups[own_ep.clamp(min=0)][:, None]
+            rows = torch.rand(edge.shape[0], 1, device=edge.device) < p_same
+            keep = torch.where(rows, keep & same, keep)
         keep = keep & ~own if loo else keep | (own & mask)
         empty = ~keep.any(1)
         return torch.where(empty[:, None], mask, keep)

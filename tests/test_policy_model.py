@@ -16,7 +16,7 @@ from policy_helpers import ACTION_DIM, STATE_DIM, make_skeleton, raw_obs
 
 from lerobot_restruct.configuration_restruct import RestructConfig
 from lerobot_restruct.modeling_restruct import PMMTracker, RestructPolicy, load_skeleton_from_path
-from lerobot_restruct.skeleton import Skeleton, SkeletonError
+from lerobot_restruct.skeleton import Skeleton, SkeletonError, behaviour_signature
 
 torch.set_num_threads(1)
 
@@ -219,6 +219,38 @@ def test_list_dropout_and_leave_one_out(toy_dataset: tuple[Path, Skeleton], leav
     assert (lo >= p.list_min[edge] - 1e-6).all() and (hi <= p.list_max[edge] + 1e-6).all()
     with pytest.raises(ValueError, match="list_dropout"):
         _config(sk, list_dropout=1.0)
+
+
+def test_behaviour_signature_orders_first_occurrences() -> None:
+    steps = [frozenset({"open"}), frozenset({"open", "near"}), frozenset(), frozenset({"b", "a"}), frozenset({"near"})]
+    assert behaviour_signature(steps) == ("open", "near", "a", "b")  # ties at one step by name
+    assert behaviour_signature([]) == ()
+
+
+def test_list_same_behaviour_keeps_only_the_own_behaviour(toy_dataset: tuple[Path, Skeleton]) -> None:
+    root, sk = toy_dataset
+    meta = LeRobotDatasetMetadata("local/toy", root=root)
+    # The toy dataset has no labels: behaviours come from the skeleton's symbols, episodes 0 and 2 take
+    # branch b and episode 1 branch c, so they make two groups.
+    p = RestructPolicy(_config(sk, list_same_behaviour=1.0), dataset_stats=meta.stats, dataset_meta=meta)
+    groups = p.episode_group.tolist()
+    assert groups[0] == groups[2] != groups[1]
+    idx = torch.arange(p.frame_edge.numel())
+    edge = p.frame_edge[idx]
+    p.train()
+    keep = p._list_dropout(edge, idx)
+    mask, eps, own_ep = p.list_mask[edge], p.list_episode[edge], p.frame_episode[idx]
+    item_group = p.episode_group[eps.clamp(min=0)]
+    own_group = p.episode_group[own_ep][:, None]
+    assert not (keep & (item_group != own_group)).any()  # no item of another behaviour
+    assert (keep == (mask & (item_group == own_group))).all()  # and every item of the own behaviour
+    # The shared first edge (all three episodes) is where it matters: its list is cut there.
+    shared = mask.sum(1) > keep.sum(1)
+    assert shared.any()
+    p.eval()
+    assert p._list_dropout(edge, idx) is None
+    with pytest.raises(ValueError, match="list_same_behaviour"):
+        _config(sk, list_same_behaviour=1.5)
 
 
 def test_save_load_round_trip_identical_actions(tmp_path: Path) -> None:

@@ -2,6 +2,7 @@
 
 from .alphabet import NOISE_SYMBOL, Alphabet, cluster_symbol
 from .draw import GraphvizError, cluster_table, dfa_picture, pmm_to_dot, render, skeleton_picture
+from .episodes import behaviour_signature
 from .errors import SteeringError
 from .pmm import PMM, ActionItem, Edge, SkeletonError, Trajectory, fill_action_lists
 from .product import product, product_state_name, split_product_state
@@ -34,6 +35,7 @@ __all__ = [
     "SteeringError",
     "Trajectory",
     "assignment_from_representatives",
+    "behaviour_signature",
     "cluster_symbol",
     "cluster_table",
     "dfa_picture",

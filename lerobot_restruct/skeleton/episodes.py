@@ -70,3 +70,20 @@ class EpisodeArrays:
         if not np.isfinite(self.actions).all():
             raise SkeletonError(f"{where}: actions contain NaN or inf")
         return self
+
+
+def behaviour_signature(steps: list[frozenset[str]] | list[set[str]]) -> tuple[str, ...]:
+    """The order in which propositions first hold along an episode (ties at one step by name).
+
+    Two demonstrations with the same signature did the same things in the same order, so a
+    preference over these propositions accepts both or neither of them whenever it is decided by
+    first occurrences (``F a``, ``!b U a``, orders of skills). Training uses it to give a frame the
+    list of its own behaviour, as steering's replay does (``RestructConfig.list_same_behaviour``).
+    """
+    seen: set[str] = set()
+    order: list[str] = []
+    for props in steps:
+        new = sorted(set(props) - seen)
+        order.extend(new)
+        seen.update(new)
+    return tuple(order)
