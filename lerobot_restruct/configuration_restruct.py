@@ -39,6 +39,11 @@ class RestructConfig(PreTrainedConfig):
 
     Attention (SoftAttn over the active edge's list):
         attention_dim: width of queries and keys. A key is ``W_k [item feature ; item action]``.
+        attention_keys: what an item's key is computed from: ``"state_action"`` (the item's feature and
+            action, as above) or ``"state"`` (its feature only). With ``"state"`` the attention can only
+            match the current observation to the demonstrated ones, so ``a_prt`` is what the list's
+            demonstrations did in similar states; with the action in the key the query can pick the
+            action it prefers from any list, which keeps steering from changing it.
         attention_temperature: softmax temperature on ``q.k / sqrt(attention_dim)``.
         max_list_len: the longest action list the controller attends over; longer lists are
             subsampled evenly (deterministic) to bound memory and time.
@@ -98,6 +103,7 @@ class RestructConfig(PreTrainedConfig):
 
     attention_dim: int = 64
     attention_temperature: float = 1.0
+    attention_keys: str = "state_action"
     max_list_len: int = 256
 
     residual_hidden_dims: list[int] = field(default_factory=lambda: [256, 256])
@@ -137,6 +143,8 @@ class RestructConfig(PreTrainedConfig):
             )
         if self.loss not in ("mse", "l1"):
             raise ValueError(f"restruct loss must be 'mse' or 'l1', got {self.loss!r}")
+        if self.attention_keys not in ("state_action", "state"):
+            raise ValueError(f"attention_keys must be 'state_action' or 'state', got {self.attention_keys!r}")
         if self.attention_temperature <= 0:
             raise ValueError(f"attention_temperature must be > 0, got {self.attention_temperature}")
         if self.max_list_len < 1:

@@ -448,7 +448,7 @@ class RestructPolicy(PreTrainedPolicy):
             img_dim = cfg.image_embed_dim * len(self.image_keys)
         if cfg.use_attention_clamp:
             self.query = nn.Linear(cfg.embed_dim + img_dim, cfg.attention_dim)
-            self.key = nn.Linear(d + a, cfg.attention_dim)
+            self.key = nn.Linear(d + (a if cfg.attention_keys == "state_action" else 0), cfg.attention_dim)
         self.residual = _mlp(cfg.embed_dim + img_dim + a, cfg.residual_hidden_dims, a, cfg.dropout)
         last = self.residual[-1]
         assert isinstance(last, nn.Linear)
@@ -567,10 +567,13 @@ class RestructPolicy(PreTrainedPolicy):
         phi = h if img is None else torch.cat([h, img], dim=-1)
         if self.config.use_attention_clamp:
             acts, mask = self.list_actions[edge], self.list_mask[edge] if keep is None else keep
+            with_action = self.config.attention_keys == "state_action"
             if b < self.num_edges:  # fewer rows: gather the items first, then project them
-                keys = self.key(torch.cat([self.list_features[edge], acts], dim=-1))
+                feats = self.list_features[edge]
+                keys = self.key(torch.cat([feats, acts], dim=-1) if with_action else feats)
             else:  # project every list once, then gather
-                keys = self.key(torch.cat([self.list_features, self.list_actions], dim=-1))[edge]
+                feats = self.list_features
+                keys = self.key(torch.cat([feats, self.list_actions], dim=-1) if with_action else feats)[edge]
             q = self.query(phi)
             logits = torch.einsum("bd,bld->bl", q, keys) / (math.sqrt(q.shape[-1]) * self.config.attention_temperature)
             w = torch.softmax(logits.masked_fill(~mask, float("-inf")), dim=-1)

@@ -253,6 +253,27 @@ def test_list_same_behaviour_keeps_only_the_own_behaviour(toy_dataset: tuple[Pat
         _config(sk, list_same_behaviour=1.5)
 
 
+@pytest.mark.parametrize("keys", ["state", "state_action"])
+def test_attention_keys(keys: str) -> None:
+    sk = make_skeleton()
+    p = _policy(sk, attention_keys=keys)
+    z = p._features(_obs(sk, ["a", "b", "c"]))
+    edge = torch.tensor([0, 1, 3])
+    gen = torch.Generator().manual_seed(0)
+    r1, r2 = (torch.randn(p.list_actions.shape, generator=gen) for _ in range(2))
+
+    def a_prt(actions: torch.Tensor) -> torch.Tensor:
+        p.list_actions.copy_(actions)
+        return p._controller(z, None, edge)[2]
+
+    # Keyed on the state only, the attention weights do not depend on the actions, so a_prt is linear
+    # in them; with the actions in the keys it is not.
+    linear = torch.allclose(a_prt(r1 + r2), a_prt(r1) + a_prt(r2), atol=1e-5)
+    assert linear if keys == "state" else not linear
+    with pytest.raises(ValueError, match="attention_keys"):
+        _config(sk, attention_keys="action")
+
+
 def test_save_load_round_trip_identical_actions(tmp_path: Path) -> None:
     sk = make_skeleton()
     p = _policy(sk)
