@@ -43,7 +43,10 @@ class RestructConfig(PreTrainedConfig):
             action, as above) or ``"state"`` (its feature only). With ``"state"`` the attention can only
             match the current observation to the demonstrated ones, so ``a_prt`` is what the list's
             demonstrations did in similar states; with the action in the key the query can pick the
-            action it prefers from any list, which keeps steering from changing it.
+            action it prefers from any list, which keeps steering from changing it. ``"distance"``:
+            no keys; the logit of an item is ``-sum_d w_d (z_d - f_d)^2``, a learned diagonal metric
+            between the normalised observation ``z`` and the item's feature ``f`` (a kernel regression
+            over the list: ``a_prt`` is what the demonstrations did in the nearest states).
         attention_temperature: softmax temperature on ``q.k / sqrt(attention_dim)``.
         max_list_len: the longest action list the controller attends over; longer lists are
             subsampled evenly (deterministic) to bound memory and time.
@@ -143,8 +146,10 @@ class RestructConfig(PreTrainedConfig):
             )
         if self.loss not in ("mse", "l1"):
             raise ValueError(f"restruct loss must be 'mse' or 'l1', got {self.loss!r}")
-        if self.attention_keys not in ("state_action", "state"):
-            raise ValueError(f"attention_keys must be 'state_action' or 'state', got {self.attention_keys!r}")
+        if self.attention_keys not in ("state_action", "state", "distance"):
+            raise ValueError(
+                f"attention_keys must be 'state_action', 'state' or 'distance', got {self.attention_keys!r}"
+            )
         if self.attention_temperature <= 0:
             raise ValueError(f"attention_temperature must be > 0, got {self.attention_temperature}")
         if self.max_list_len < 1:

@@ -446,7 +446,10 @@ class RestructPolicy(PreTrainedPolicy):
                 raise ValueError(f"restruct's CNN needs one channel count for all cameras, got {sorted(channels)}")
             self.image_encoder = SmallCNN(channels.pop(), cfg.image_channels, cfg.image_embed_dim)
             img_dim = cfg.image_embed_dim * len(self.image_keys)
-        if cfg.use_attention_clamp:
+        if cfg.use_attention_clamp and cfg.attention_keys == "distance":
+            # Per-dimension weights of the squared distance, softplus(raw) > 0; init 1 per dimension.
+            self.metric_raw = nn.Parameter(torch.full((d,), math.log(math.e - 1.0)))
+        elif cfg.use_attention_clamp:
             self.query = nn.Linear(cfg.embed_dim + img_dim, cfg.attention_dim)
             self.key = nn.Linear(d + (a if cfg.attention_keys == "state_action" else 0), cfg.attention_dim)
         self.residual = _mlp(cfg.embed_dim + img_dim + a, cfg.residual_hidden_dims, a, cfg.dropout)
@@ -568,14 +571,19 @@ class RestructPolicy(PreTrainedPolicy):
         if self.config.use_attention_clamp:
             acts, mask = self.list_actions[edge], self.list_mask[edge] if keep is None else keep
             with_action = self.config.attention_keys == "state_action"
-            if b < self.num_edges:  # fewer rows: gather the items first, then project them
+            if self.config.attention_keys == "distance":
+                diff = self.list_features[edge] - z[:, None, :]
+                logits = -(diff * diff * F.softplus(self.metric_raw)).sum(-1) / self.config.attention_temperature
+            elif b < self.num_edges:  # fewer rows: gather the items first, then project them
                 feats = self.list_features[edge]
                 keys = self.key(torch.cat([feats, acts], dim=-1) if with_action else feats)
             else:  # project every list once, then gather
                 feats = self.list_features
                 keys = self.key(torch.cat([feats, self.list_actions], dim=-1) if with_action else feats)[edge]
-            q = self.query(phi)
-            logits = torch.einsum("bd,bld->bl", q, keys) / (math.sqrt(q.shape[-1]) * self.config.attention_temperature)
+            if self.config.attention_keys != "distance":
+                q = self.query(phi)
+                scale = math.sqrt(q.shape[-1]) * self.config.attention_temperature
+                logits = torch.einsum("bd,bld->bl", q, keys) / scale
             w = torch.softmax(logits.masked_fill(~mask, float("-inf")), dim=-1)
             a_prt = torch.einsum("bl,bla->ba", w, acts)
         else:  # ablation "w/o Attention + Clamp": the list's mean action, no clamp

@@ -253,7 +253,7 @@ def test_list_same_behaviour_keeps_only_the_own_behaviour(toy_dataset: tuple[Pat
         _config(sk, list_same_behaviour=1.5)
 
 
-@pytest.mark.parametrize("keys", ["state", "state_action"])
+@pytest.mark.parametrize("keys", ["state", "state_action", "distance"])
 def test_attention_keys(keys: str) -> None:
     sk = make_skeleton()
     p = _policy(sk, attention_keys=keys)
@@ -269,7 +269,13 @@ def test_attention_keys(keys: str) -> None:
     # Keyed on the state only, the attention weights do not depend on the actions, so a_prt is linear
     # in them; with the actions in the keys it is not.
     linear = torch.allclose(a_prt(r1 + r2), a_prt(r1) + a_prt(r2), atol=1e-5)
-    assert linear if keys == "state" else not linear
+    assert linear if keys != "state_action" else not linear
+    if keys == "distance":  # a kernel regression: with a sharp metric, a_prt is the nearest item's action
+        with torch.no_grad():
+            p.metric_raw.fill_(200.0)
+        j = int(p.list_mask[1].nonzero()[-1])
+        a = p._controller(p.list_features[1, j][None], None, torch.tensor([1]))[2][0]
+        assert torch.allclose(a, p.list_actions[1, j], atol=1e-4)
     with pytest.raises(ValueError, match="attention_keys"):
         _config(sk, attention_keys="action")
 
