@@ -48,6 +48,11 @@ class RestructConfig(PreTrainedConfig):
             between the normalised observation ``z`` and the item's feature ``f`` (a kernel regression
             over the list: ``a_prt`` is what the demonstrations did in the nearest states).
         attention_temperature: softmax temperature on ``q.k / sqrt(attention_dim)``.
+        entry_lists: ``"own"`` (an edge attends over its own items) or ``"with_loop"``: an edge
+            ``q --c--> q'`` into a state that stays on ``c`` also attends over the items of the
+            self-loop ``q' --c--> q'``. An entry edge holds one frame per demonstration (the first of
+            the phase), so on its own it gives a rollout entering the phase at another time the
+            wrong actions.
         max_list_len: the longest action list the controller attends over; longer lists are
             subsampled evenly (deterministic) to bound memory and time.
 
@@ -108,6 +113,7 @@ class RestructConfig(PreTrainedConfig):
     attention_temperature: float = 1.0
     attention_keys: str = "state_action"
     max_list_len: int = 256
+    entry_lists: str = "own"
 
     residual_hidden_dims: list[int] = field(default_factory=lambda: [256, 256])
     dropout: float = 0.0
@@ -146,6 +152,8 @@ class RestructConfig(PreTrainedConfig):
             )
         if self.loss not in ("mse", "l1"):
             raise ValueError(f"restruct loss must be 'mse' or 'l1', got {self.loss!r}")
+        if self.entry_lists not in ("own", "with_loop"):
+            raise ValueError(f"entry_lists must be 'own' or 'with_loop', got {self.entry_lists!r}")
         if self.attention_keys not in ("state_action", "state", "distance"):
             raise ValueError(
                 f"attention_keys must be 'state_action', 'state' or 'distance', got {self.attention_keys!r}"

@@ -310,7 +310,7 @@ def episode_behaviour_groups(root: str | Path, skeleton: Skeleton, frame_edge: n
 # ---------------------------------------------------------------------------------------------
 # Action lists as padded tensors
 # ---------------------------------------------------------------------------------------------
-def build_list_tensors(skeleton: Skeleton, max_len: int) -> dict[str, Tensor]:
+def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: str = "own") -> dict[str, Tensor]:
     """Pad every edge's action list: actions ``[E, L, A]``, features ``[E, L, D]``, mask ``[E, L]``,
     source episodes ``[E, L]`` (-1 on padding), ranges ``[E, A]``, means ``[E, A]``, and the centroid
     of each edge's symbol ``[E, D]``.
@@ -318,6 +318,10 @@ def build_list_tensors(skeleton: Skeleton, max_len: int) -> dict[str, Tensor]:
     An edge with an empty list (edges seen only in non-representative episodes) borrows the
     union of the lists of the edges with the same symbol, else of the edges leaving the same
     state, else every action: the controller always has a non-empty candidate pool.
+
+    With ``entry_lists="with_loop"`` an edge ``q --c--> q'`` into a state that stays on ``c``
+    (``q' --c--> q'``) also holds that self-loop's items: the entry edge holds one frame per
+    demonstration, the first of the phase, and a rollout enters the phase at other times.
     """
     pmm, alphabet = skeleton.pmm, skeleton.alphabet
     dim, a_dim = alphabet.dim, skeleton.action_dim
@@ -331,9 +335,12 @@ def build_list_tensors(skeleton: Skeleton, max_len: int) -> dict[str, Tensor]:
     for e in pmm.edges:
         by_symbol.setdefault(e.symbol, []).extend(e.actions)
         by_source.setdefault(e.source, []).extend(e.actions)
+    loops = {(e.source, e.symbol): e.actions for e in pmm.edges if e.source == e.target}
     lists = []
     for e in pmm.edges:
         items = e.actions or by_symbol.get(e.symbol) or by_source.get(e.source) or items_all
+        if entry_lists == "with_loop" and e.source != e.target and loops.get((e.target, e.symbol)):
+            items = list(items) + list(loops[(e.target, e.symbol)])
         if len(items) > max_len:  # evenly spaced, deterministic subsample
             pick = np.unique(np.linspace(0, len(items) - 1, max_len).round().astype(int))
             items = [items[i] for i in pick]
@@ -510,7 +517,7 @@ class RestructPolicy(PreTrainedPolicy):
                 f"the skeleton's actions have {self.action_dim} dims but the policy outputs {tuple(out[ACTION].shape)}"
             )
         self.tracker = PMMTracker(skeleton)
-        tensors = build_list_tensors(skeleton, self.config.max_list_len)
+        tensors = build_list_tensors(skeleton, self.config.max_list_len, self.config.entry_lists)
         tensors["feature_mean"] = torch.tensor(alphabet.mean, dtype=torch.float32)
         tensors["feature_std"] = torch.tensor(alphabet.std, dtype=torch.float32)
         for name, t in tensors.items():
