@@ -52,7 +52,9 @@ class RestructConfig(PreTrainedConfig):
             ``q --c--> q'`` into a state that stays on ``c`` also attends over the items of the
             self-loop ``q' --c--> q'``. An entry edge holds one frame per demonstration (the first of
             the phase), so on its own it gives a rollout entering the phase at another time the
-            wrong actions.
+            wrong actions. Measured on seq_push it made no clear difference (steered SRP 76.0% / 94.7%
+            with it, 75.3% / 92.0% without; BENCHMARKS.md, "Policy, third stop"), so it is off in the
+            seq_push config.
         max_list_len: the longest action list the controller attends over; longer lists are
             subsampled evenly (deterministic) to bound memory and time.
 

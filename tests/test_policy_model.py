@@ -280,6 +280,19 @@ def test_attention_keys(keys: str) -> None:
         _config(sk, attention_keys="action")
 
 
+def test_entry_lists_with_loop() -> None:
+    sk = make_skeleton()
+    own, with_loop = (_policy(sk, entry_lists=mode) for mode in ("own", "with_loop"))
+    edges = [e.key for e in sk.pmm.edges]
+    entry, loop = edges.index(("q0", "b", "q1")), edges.index(("q1", "b", "q1"))
+    n_entry, n_loop = (int(own.list_mask[i].sum()) for i in (entry, loop))
+    # The entry edge q0 -b-> q1 also holds the items of the self-loop q1 -b-> q1 it enters.
+    assert int(with_loop.list_mask[entry].sum()) == n_entry + n_loop
+    assert int(with_loop.list_mask[loop].sum()) == n_loop  # a self-loop keeps its own list
+    with pytest.raises(ValueError, match="entry_lists"):
+        _config(sk, entry_lists="both")
+
+
 def test_save_load_round_trip_identical_actions(tmp_path: Path) -> None:
     sk = make_skeleton()
     p = _policy(sk)
