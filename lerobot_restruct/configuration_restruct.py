@@ -83,9 +83,10 @@ class RestructConfig(PreTrainedConfig):
             which the dataset's labels first hold; see ``skeleton.behaviour_signature``), on top of
             ``list_dropout``. Steering's replay leaves the lists of one behaviour; trained only on
             lists of all behaviours, the controller picks the behaviour from the state and ignores
-            the list, so steering cannot move it. Default 0 (the paper's training); 1.0 in the
-            seq_push config, where with ``attention_keys="distance"`` it took steered SRP from
-            15-28% to 76% / 95% and base SR from 97% to 75% (BENCHMARKS.md, "Policy, third stop").
+            the list, so steering cannot move it. Default 0 (the paper's training). With
+            ``attention_keys="distance"`` on seq_push, 0.5 (its config) took steered SRP from 15-28%
+            to 65% / 91% at 91% base SR, 1.0 to 75% / 92% at 71% (BENCHMARKS.md, "Policy, third stop");
+            1.0 in the peg_insert config.
         loss: ``"mse"`` or ``"l1"`` between the clamped action and the demonstrated one.
 
     Training (used by lerobot-train through the presets):
