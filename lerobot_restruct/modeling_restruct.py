@@ -275,29 +275,27 @@ def frame_active_edges(
     return table, episodes
 
 
-def episode_behaviour_groups(root: str | Path, skeleton: Skeleton, frame_edge: np.ndarray) -> np.ndarray:
+def episode_behaviour_groups(
+    root: str | Path, skeleton: Skeleton, frame_edge: np.ndarray, frame_episode: np.ndarray
+) -> np.ndarray:
     """Episode index -> behaviour group id (-1 for indices with no episode), for ``list_same_behaviour``.
 
     Two episodes are in one group when their :func:`behaviour_signature` is the same: the order in
     which the dataset's per-frame ``labels`` first hold, or, for a dataset without labels, the order
-    in which the skeleton's symbols first occur on the episode's active edges (``frame_edge``).
+    in which the skeleton's symbols first occur on the episode's active edges (``frame_edge``;
+    ``frame_episode`` maps the same global frame indices to episodes, in frame order).
     """
-    import pyarrow.parquet as pq
-
-    root = Path(root)
-    info = json.loads((root / "meta" / "info.json").read_text()) if (root / "meta" / "info.json").is_file() else {}
+    info_path = Path(root) / "meta" / "info.json"
+    info = json.loads(info_path.read_text()) if info_path.is_file() else {}
     names = list(info.get("features", {}).get("labels", {}).get("names") or [])
-    files = sorted(root.glob("data/*/*.parquet"))
-    cols = ["index", "episode_index", "frame_index"] + (["labels"] if names else [])
-    table = pq.ParquetDataset(files).read(columns=cols).to_pandas().sort_values(["episode_index", "frame_index"])
-    episode = table["episode_index"].to_numpy()
     if names:
-        hot = np.stack(table["labels"].to_numpy()) > 0.5
-        steps = [frozenset(n for n, h in zip(names, row, strict=True) if h) for row in hot]
+        _, episode, _, hot = _read_frames(root, ["labels"])
+        steps = [frozenset(n for n, h in zip(names, row > 0.5, strict=True) if h) for row in hot]
     else:
+        index = np.flatnonzero(frame_episode >= 0)
+        episode = frame_episode[index]
         symbols = [e.symbol for e in skeleton.pmm.edges]
-        edges = frame_edge[table["index"].to_numpy()]
-        steps = [frozenset() if int(e) < 0 else frozenset([symbols[int(e)]]) for e in edges]
+        steps = [frozenset() if e < 0 else frozenset([symbols[e]]) for e in frame_edge[index].tolist()]
     groups = np.full(int(episode.max()) + 1, -1, dtype=np.int64)
     ids: dict[tuple[str, ...], int] = {}
     bounds = np.flatnonzero(np.diff(episode)) + 1
@@ -470,7 +468,7 @@ class RestructPolicy(PreTrainedPolicy):
             self.register_buffer("frame_edge", torch.from_numpy(table), persistent=False)
             self.register_buffer("frame_episode", torch.from_numpy(episodes), persistent=False)
             groups = (
-                episode_behaviour_groups(dataset_meta.root, self.skeleton, table)
+                episode_behaviour_groups(dataset_meta.root, self.skeleton, table, episodes)
                 if cfg.list_same_behaviour > 0
                 else np.zeros(0, dtype=np.int64)
             )
@@ -577,20 +575,7 @@ class RestructPolicy(PreTrainedPolicy):
         phi = h if img is None else torch.cat([h, img], dim=-1)
         if self.config.use_attention_clamp:
             acts, mask = self.list_actions[edge], self.list_mask[edge] if keep is None else keep
-            with_action = self.config.attention_keys == "state_action"
-            if self.config.attention_keys == "distance":
-                diff = self.list_features[edge] - z[:, None, :]
-                logits = -(diff * diff * F.softplus(self.metric_raw)).sum(-1) / self.config.attention_temperature
-            elif b < self.num_edges:  # fewer rows: gather the items first, then project them
-                feats = self.list_features[edge]
-                keys = self.key(torch.cat([feats, acts], dim=-1) if with_action else feats)
-            else:  # project every list once, then gather
-                feats = self.list_features
-                keys = self.key(torch.cat([feats, self.list_actions], dim=-1) if with_action else feats)[edge]
-            if self.config.attention_keys != "distance":
-                q = self.query(phi)
-                scale = math.sqrt(q.shape[-1]) * self.config.attention_temperature
-                logits = torch.einsum("bd,bld->bl", q, keys) / scale
+            logits = self._attention_logits(z, phi, edge, acts)
             w = torch.softmax(logits.masked_fill(~mask, float("-inf")), dim=-1)
             a_prt = torch.einsum("bl,bla->ba", w, acts)
         else:  # ablation "w/o Attention + Clamp": the list's mean action, no clamp
@@ -607,6 +592,22 @@ class RestructPolicy(PreTrainedPolicy):
             hi = acts.masked_fill(~keep[..., None], -big).amax(1)
         a = torch.maximum(torch.minimum(a_raw, hi), lo)
         return a, a_raw, a_prt, lo, hi
+
+    def _attention_logits(self, z: Tensor, phi: Tensor, edge: Tensor, acts: Tensor) -> Tensor:
+        """Attention logits ``[B, L]`` over each row's list (``acts``: the gathered list actions)."""
+        cfg = self.config
+        if cfg.attention_keys == "distance":
+            diff = self.list_features[edge] - z[:, None, :]
+            return -(diff * diff * F.softplus(self.metric_raw)).sum(-1) / cfg.attention_temperature
+        with_action = cfg.attention_keys == "state_action"
+        if z.shape[0] < self.num_edges:  # fewer rows: gather the items first, then project them
+            feats = self.list_features[edge]
+            keys = self.key(torch.cat([feats, acts], dim=-1) if with_action else feats)
+        else:  # project every list once, then gather
+            feats = self.list_features
+            keys = self.key(torch.cat([feats, self.list_actions], dim=-1) if with_action else feats)[edge]
+        q = self.query(phi)
+        return torch.einsum("bd,bld->bl", q, keys) / (math.sqrt(q.shape[-1]) * cfg.attention_temperature)
 
     def _list_dropout(self, edge: Tensor, idx: Tensor) -> Tensor | None:
         """Training's item mask ``[B, L]`` (``None``: whole lists).
