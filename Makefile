@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	@if [ -z "$(PYTHON)" ]; then echo "error: Python >= 3.12 not found; run 'make PYTHON=/path/to/python3.12 ...'" >&2; exit 1; fi
 	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install --upgrade --quiet pip
-	$(VENV)/bin/python -m pip install --quiet -e '.[test]'
+	$(VENV)/bin/python -m pip install --quiet --no-cache-dir -e '.[test]'
 	@touch $(STAMP)
 
 demo: $(STAMP)
