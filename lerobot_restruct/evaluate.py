@@ -17,7 +17,7 @@ import json
 import statistics
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -138,10 +138,13 @@ def rollout(
     pixels: bool | None = None,
     progress: bool = True,
     strip_path: str | Path | None = None,
+    on_step: Callable[[int, dict[str, np.ndarray]], None] | None = None,
 ) -> list[EpisodeRecord]:
     """Run ``episodes_per_seed`` episodes for each seed, ``batch_size`` envs at a time.
 
     With ``strip_path``, the first episode is also drawn as a strip of frames (a PNG).
+    ``on_step(i, obs)`` is called after every env step of the ``i``-th episode (in the order of
+    the returned records) with its new observation, for analyses of the rollouts' states.
     """
     import torch
     from lerobot.envs.utils import preprocess_observation
@@ -186,6 +189,8 @@ def rollout(
                         continue
                     o, _, terminated, truncated, info = envs[j].step(action[j])
                     obs[j], infos[j] = o, info
+                    if on_step is not None:
+                        on_step(start + j, o)
                     traces[j].append(frozenset(info.get("labels", ())))
                     length[j] += 1
                     success[j] = success[j] or bool(info.get("is_success", False))

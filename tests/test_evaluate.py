@@ -1,0 +1,45 @@
+"""The evaluator's rollout loop: records in job order, and the per-step observer hook."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from types import SimpleNamespace
+
+import numpy as np
+import torch
+
+from lerobot_restruct.evaluate import rollout
+
+
+class _Hold:
+    """A policy that never moves: every episode runs to the step limit and fails."""
+
+    def __init__(self, action_dim: int) -> None:
+        self.action_dim = action_dim
+        self.config = SimpleNamespace(input_features={"observation.state": None})
+        self.resets = 0
+
+    def reset(self) -> None:
+        self.resets += 1
+
+    def select_action(self, batch: dict) -> torch.Tensor:
+        return torch.zeros(batch["observation.state"].shape[0], self.action_dim)
+
+
+def test_on_step_sees_every_step_of_every_episode() -> None:
+    from lerobot_restruct.envs import get_task
+
+    task = get_task("seq_push")
+    seen: dict[int, list[np.ndarray]] = defaultdict(list)
+    policy = _Hold(action_dim=4)
+    records = rollout(policy, lambda b: b, lambda a: a, "seq_push", seeds=[0, 1], episodes_per_seed=3,
+                      batch_size=2, progress=False, on_step=lambda i, obs: seen[i].append(obs["environment_state"]))
+    assert [(r.seed, r.episode) for r in records] == [(s, e) for s in (0, 1) for e in range(3)]
+    assert sorted(seen) == list(range(6))
+    for i, r in enumerate(records):
+        assert not r.success
+        assert len(seen[i]) == r.length == task.max_episode_steps
+        assert seen[i][-1].shape == (4,)
+    # different seeds and episodes start from different scenes (the puck's start differs)
+    assert len({tuple(np.round(s[0][:2], 4)) for s in seen.values()}) == 6
+    assert policy.resets == 3  # one reset per chunk of batch_size envs
