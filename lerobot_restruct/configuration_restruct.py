@@ -58,6 +58,18 @@ class RestructConfig(PreTrainedConfig):
         max_list_len: the longest action list the controller attends over; longer lists are
             subsampled evenly (deterministic) to bound memory and time.
 
+    Tracking at inference:
+        dead_end_edge: which edge acts when a rollout's tracker enters a PMM (or product) state with
+            no outgoing edges, i.e. where demonstrations ended. ``"entering"``: the edge that led
+            there, whose list holds the demonstrations' goal frames (hold actions: no motion).
+            ``"previous"`` (default): the edge the rollout was on before, so it keeps doing what led
+            towards the goal. A rollout still running at a goal state entered it early: the 1-NN
+            symbol read a goal frame before the goal held (peg_insert: a peg 1.2 cm in the hole
+            looks like one 3 cm in), and with ``"entering"`` it then holds still forever. Steered
+            peg_insert phi1 / phi2 SRP went from 75.3% / 68.0% to 94.0% / 98.0% with ``"previous"``
+            (BENCHMARKS.md, "Dead ends"). Training is unchanged: a demo reaches its dead end only on
+            its goal frame, whose hold action trains on the entering edge.
+
     Residual MLP and clamp:
         residual_hidden_dims: hidden widths of the residual MLP on ``[phi(z_t) - phi(c_t), a_prt]``.
         dropout: dropout in the encoder and residual MLP during training.
@@ -119,6 +131,7 @@ class RestructConfig(PreTrainedConfig):
     attention_keys: str = "state_action"
     max_list_len: int = 256
     entry_lists: str = "own"
+    dead_end_edge: str = "previous"
 
     residual_hidden_dims: list[int] = field(default_factory=lambda: [256, 256])
     dropout: float = 0.0
@@ -159,6 +172,8 @@ class RestructConfig(PreTrainedConfig):
             raise ValueError(f"restruct loss must be 'mse' or 'l1', got {self.loss!r}")
         if self.entry_lists not in ("own", "with_loop"):
             raise ValueError(f"entry_lists must be 'own' or 'with_loop', got {self.entry_lists!r}")
+        if self.dead_end_edge not in ("previous", "entering"):
+            raise ValueError(f"dead_end_edge must be 'previous' or 'entering', got {self.dead_end_edge!r}")
         if self.attention_keys not in ("state_action", "state", "distance"):
             raise ValueError(
                 f"attention_keys must be 'state_action', 'state' or 'distance', got {self.attention_keys!r}"

@@ -195,6 +195,10 @@ class PMMTracker:
         if self.ref_feats[self.initial] is None:
             raise SkeletonError(f"the initial state {pmm.initial!r} has no outgoing edge, so the policy cannot act")
 
+    def is_dead_end(self, state: int) -> bool:
+        """Whether ``state`` has no outgoing edges (demonstrations ended there)."""
+        return self.ref_feats[state] is None
+
     def step(self, state: int, z: np.ndarray) -> tuple[int, int]:
         """``(edge id, next state)`` for normalised feature ``z`` in ``state``; ``(NO_EDGE, state)`` at a dead end."""
         ref = self.ref_feats[state]
@@ -687,10 +691,14 @@ class RestructPolicy(PreTrainedPolicy):
         assert self._last_edges is not None
         z_np = z.detach().to("cpu", torch.float32).numpy()
         edges = self._last_edges
+        keep_previous = self.config.dead_end_edge == "previous"
         for i in range(b):
             e, self._states[i] = self.tracker.step(self._states[i], z_np[i])
-            if e != NO_EDGE:  # a state without outgoing edges holds the last edge
-                edges[i] = e
+            if e == NO_EDGE:  # a state without outgoing edges holds the last edge
+                continue
+            if keep_previous and edges[i] != NO_EDGE and self.tracker.is_dead_end(self._states[i]):
+                continue  # entered a goal state early: keep the edge that leads there (see the config)
+            edges[i] = e
         return torch.tensor(edges, dtype=torch.long, device=z.device)
 
     @torch.no_grad()

@@ -293,6 +293,47 @@ def test_entry_lists_with_loop() -> None:
         _config(sk, entry_lists="both")
 
 
+def _dead_end_skeleton() -> Skeleton:
+    """make_skeleton's task with branch c ending in q2: q0 --c--> q2 and nothing out of q2."""
+    from lerobot_restruct.skeleton import PMM, Edge, Trajectory, fill_action_lists
+
+    sk = make_skeleton()
+    trajs = []
+    for tr in sk.trajectories:
+        if "c" in tr.symbols:  # keep the c branch up to its first c step: the demo ends in q2
+            n = tr.symbols.index("c") + 1
+            tr = Trajectory(tr.episode, tr.symbols[:n], tr.states[: n + 1], tr.actions[:n], tr.frames[:n],
+                            tr.features[:n])
+        trajs.append(tr)
+    pmm = PMM(["q0", "q1", "q2"], ["a", "b", "c"], "q0",
+              [Edge("q0", "a", "q0"), Edge("q0", "b", "q1"), Edge("q1", "b", "q1"), Edge("q0", "c", "q2")])
+    fill_action_lists(pmm, trajs)
+    return Skeleton(pmm, sk.alphabet, trajs, feature_keys=list(sk.feature_keys)).validate()
+
+
+@pytest.mark.parametrize("mode", ["previous", "entering"])
+def test_dead_end_edge(mode: str) -> None:
+    sk = _dead_end_skeleton()
+    edges = [e.key for e in sk.pmm.edges]
+    loop, into = edges.index(("q0", "a", "q0")), edges.index(("q0", "c", "q2"))
+    p = _policy(sk, dead_end_edge=mode)
+    assert p.tracker.is_dead_end(p.tracker.state_index["q2"]) and not p.tracker.is_dead_end(p.tracker.initial)
+    p.select_action(_obs(sk, ["a"]))
+    assert p._last_edges == [loop]
+    p.select_action(_obs(sk, ["c"]))  # enters the dead end q2 (where demos ended) while the rollout runs on
+    assert p.current_states == ["q2"]
+    expected = loop if mode == "previous" else into
+    assert p._last_edges == [expected]
+    p.select_action(_obs(sk, ["a"]))  # no edge out of q2: the held edge stays
+    assert p.current_states == ["q2"] and p._last_edges == [expected]
+    # The first step of an episode has no previous edge: it takes the entering one in both modes.
+    p.reset()
+    p.select_action(_obs(sk, ["c"]))
+    assert p.current_states == ["q2"] and p._last_edges == [into]
+    with pytest.raises(ValueError, match="dead_end_edge"):
+        _config(sk, dead_end_edge="stop")
+
+
 def test_save_load_round_trip_identical_actions(tmp_path: Path) -> None:
     sk = make_skeleton()
     p = _policy(sk)
