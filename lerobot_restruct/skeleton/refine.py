@@ -270,6 +270,8 @@ def _refine_trajectory(
     member_feats: np.ndarray,
     member_groups: np.ndarray,
 ) -> Trajectory:
+    if symbol not in tr.symbols:
+        return tr  # nothing to rename; trajectories are never mutated in place, so sharing it is safe
     symbols = list(tr.symbols)
     for t, sym in enumerate(symbols):
         if sym != symbol:
@@ -288,15 +290,17 @@ def _refine_trajectory(
                 "label, stored frame or feature to assign it to a sub-cluster; store trajectory features or labels"
             )
         symbols[t] = subs[g - 1]
-    # Rows (actions, features, labels) are shared with the input, never mutated in place (see _copy_items).
+    # Only the symbols change. The other lists (and their rows) are shared with the input: no layer
+    # mutates a trajectory's lists in place (replay and refinement build new ones), and copying them
+    # for every trajectory on every split was a large part of label grounding's time.
     return Trajectory(
         episode=tr.episode,
         symbols=symbols,
-        states=list(tr.states),
-        actions=list(tr.actions),
-        frames=list(tr.frames),
-        features=None if tr.features is None else list(tr.features),
-        labels=None if tr.labels is None else list(tr.labels),
+        states=tr.states,
+        actions=tr.actions,
+        frames=tr.frames,
+        features=tr.features,
+        labels=tr.labels,
     )
 
 

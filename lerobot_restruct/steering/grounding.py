@@ -37,6 +37,7 @@ import functools
 from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import Any
 
 from lerobot_restruct.logic import (
@@ -137,12 +138,13 @@ def known_labels(skeleton: Skeleton) -> list[str]:
     labels: set[str] = set()
     for row in skeleton.label_table.values():
         labels.update(row)
+    # Frames repeat a few label sets many times: collect the distinct sets first (hashable tuples).
+    rows: set[tuple[str, ...]] = set()
     if skeleton.alphabet.feature_labels is not None:
-        for labs in skeleton.alphabet.feature_labels:
-            labels.update(labs)
+        rows.update(map(tuple, skeleton.alphabet.feature_labels))
     for traj in skeleton.trajectories:
-        for labs in traj.labels or []:
-            labels.update(labs)
+        rows.update(map(tuple, traj.labels or []))
+    labels.update(chain.from_iterable(rows))
     return sorted(labels)
 
 
