@@ -23,23 +23,12 @@ two modes' mean actions are closer than ``--min-gap`` are skipped: the modes do 
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import sys
-from pathlib import Path
 
 import numpy as np
 import torch
 
-HERE = Path(__file__).resolve().parent
-
-
-def _policy_sr_module():  # benchmarks/ is not a package: load the MLP baseline from its script
-    spec = importlib.util.spec_from_file_location("policy_sr", HERE / "policy_sr.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["policy_sr"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+# A script here runs with benchmarks/ first on sys.path: the MLP baseline is policy_sr.py's.
+from policy_sr import train_mlp
 
 
 def lambdas(pred: np.ndarray, frames: np.ndarray, mean_a: np.ndarray, mean_b: np.ndarray, ok: np.ndarray) -> np.ndarray:
@@ -91,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
             out.append(post(policy.select_action(pre(batch))).numpy())
     rows.append((f"ReStruct ({args.policy_path})", np.stack(out, 1).reshape(-1, out[0].shape[-1])))
 
-    mlp = _policy_sr_module().train_mlp(args.dataset, args.mlp_steps)
+    mlp = train_mlp(args.dataset, args.mlp_steps)
     with torch.inference_mode():
         x = torch.from_numpy(np.concatenate([obs["observation.state"], obs["observation.environment_state"]], -1))
         rows.append((f"MLP-BC ({args.mlp_steps} steps)", mlp(x.reshape(-1, x.shape[-1])).numpy()))

@@ -25,8 +25,6 @@ draws the histograms of the mode coordinate.
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -34,16 +32,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-HERE = Path(__file__).resolve().parent
-
-
-def _policy_sr_module():  # benchmarks/ is not a package: load the MLP baseline from its script
-    spec = importlib.util.spec_from_file_location("policy_sr", HERE / "policy_sr.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["policy_sr"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+# A script here runs with benchmarks/ first on sys.path: the MLP baseline is policy_sr.py's.
+from policy_sr import train_mlp
 
 
 def peg_coordinate(env_state: np.ndarray) -> float:
@@ -109,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     states, ok = closed_loop(load_policy(args.policy_path), args.task, args.episodes, seeds, args.batch_size)
     rows.append(("ReStruct", states, ok, time.perf_counter() - t))
     t = time.perf_counter()
-    mlp = _policy_sr_module().train_mlp(args.dataset, args.mlp_steps)
+    mlp = train_mlp(args.dataset, args.mlp_steps)
     states, ok = closed_loop((mlp, _identity, _identity), args.task, args.episodes, seeds, args.batch_size)
     rows.append((f"MLP-BC ({args.mlp_steps} steps)", states, ok, time.perf_counter() - t))
 
