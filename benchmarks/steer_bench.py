@@ -36,17 +36,11 @@ torch.set_num_threads(1)
 MODES = ("strict", "compositional", "none")
 
 
-REPO = Path(__file__).resolve().parents[1]
-
-
 def task_extraction(task: str) -> dict[str, Any]:
     """The extraction settings of the task's ready training config (``configs/policy/<task>.json``)."""
-    import json
+    from lerobot_restruct.configs import ready_config
 
-    path = REPO / "configs" / "policy" / f"{task}.json"
-    if not path.is_file():
-        return {}
-    return dict(json.loads(path.read_text()).get("policy", {}).get("extraction", {}))
+    return dict(ready_config(task).get("policy", {}).get("extraction", {}))
 
 
 def suite_skeleton(task: str, episodes: int, cache: Path) -> Skeleton:

@@ -46,7 +46,7 @@ import subprocess
 import sys
 import time
 import traceback
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -87,6 +87,19 @@ NO_PRETRAINED_BACKBONE = ("--policy.pretrained_backbone_weights=null",)
 
 
 @dataclass(frozen=True)
+class TaskBudget:
+    """One task's data and training budget in a suite (``None``: the suite's default).
+
+    Attributes:
+        episodes: demonstrations generated for the task.
+        steps: training steps of every policy on the task.
+    """
+
+    episodes: int | None = None
+    steps: int | None = None
+
+
+@dataclass(frozen=True)
 class Suite:
     """Sizes of one benchmark suite.
 
@@ -94,8 +107,14 @@ class Suite:
         name: ``micro`` (CI smoke test), ``small`` (2 CPU cores, <= 60 min) or ``full`` (GPU, images).
         tasks: the tasks; ``skill_chain`` goes to the k/5 table (paper Table 3), the others to Table 1.
         preferences: the preference names evaluated per task (those the task defines).
-        episodes: demonstrations per task.
-        steps, batch_size: the training budget, the same for every policy.
+        episodes: demonstrations per task (unless ``budgets`` gives the task its own).
+        steps, batch_size: the training budget, the same for every policy (steps per task: ``budgets``).
+        budgets: per-task ``TaskBudget`` overrides of ``episodes`` and ``steps``; every policy of a task
+            (baselines, restruct, its ablations, the filtered retrain) trains on the same data for the
+            same number of steps.
+        ready_configs: train restruct with its task's ready config (``configs/policy/<task>.json``,
+            ``lerobot_restruct.configs``) as a user would, instead of the bare defaults; the suite's own
+            settings (representative trajectories, the step budget, the LR decay over it) still apply.
         eval_episodes, eval_seeds: rollouts per seed and the evaluation seeds.
         ablation_tasks: tasks that get the trained ablations (w/o attention+clamp, PMM data, base data).
         pmm_trajs: representative-trajectory counts of the PMM-data ablation; the largest is the main
@@ -135,6 +154,18 @@ class Suite:
     restruct_args: tuple[str, ...] = ()
     eval_batch: int = 8
     restruct_batch_size: int | None = None
+    budgets: Mapping[str, TaskBudget] = field(default_factory=dict)
+    ready_configs: bool = False
+
+    def episodes_of(self, task: str) -> int:
+        """Demonstrations generated for ``task``."""
+        b = self.budgets.get(task)
+        return b.episodes if b is not None and b.episodes is not None else self.episodes
+
+    def steps_of(self, task: str) -> int:
+        """Training steps of every policy on ``task``."""
+        b = self.budgets.get(task)
+        return b.steps if b is not None and b.steps is not None else self.steps
 
 
 # The micro suite only proves that every stage runs and every table is filled (CI, < 90 s); its
@@ -155,7 +186,7 @@ SUITES: dict[str, Suite] = {
         diffusion_args=DIFFUSION_SMALL + ("--policy.down_dims=[16,32]", "--policy.horizon=8",
                                           "--policy.n_action_steps=4", "--policy.drop_n_last_frames=3",
                                           "--policy.num_inference_steps=2"),
-        eval_batch=1,
+        eval_batch=1, ready_configs=True, budgets={"skill_chain": TaskBudget(episodes=6, steps=2)},
     ),
     "small": Suite(
         name="small", tasks=("stack_cube", "peg_insert", "seq_push", "skill_chain"), preferences=("phi1", "phi2"),
@@ -495,8 +526,9 @@ class Benchmark:
             if root.exists():
                 shutil.rmtree(root)
             t0 = time.perf_counter()
-            generate_dataset(task, self.s.episodes, root, seed=0, pixels=self.s.pixels)
-            _log(f"  data {task}: {self.s.episodes} demonstrations in {time.perf_counter() - t0:.1f} s -> {root}")
+            n = self.s.episodes_of(task)
+            generate_dataset(task, n, root, seed=0, pixels=self.s.pixels)
+            _log(f"  data {task}: {n} demonstrations in {time.perf_counter() - t0:.1f} s -> {root}")
 
     # -- stage 2: training --------------------------------------------------------------------------
     def filtered_episodes(self, task: str, pref: str) -> list[int]:
@@ -516,7 +548,7 @@ class Benchmark:
         rep_args = [f"--policy.extraction.representative_min={reps}",
                     "--policy.extraction.representative_fraction=1e-9"]
         for task in self.s.tasks:
-            jobs.append(TrainJob(task, "restruct", "restruct", [*self.s.restruct_args, *rep_args]))
+            jobs.append(TrainJob(task, "restruct", "restruct", [*self.restruct_args(task), *rep_args]))
             jobs.append(TrainJob(task, "act", "act", list(self.s.act_args)))
             jobs.append(TrainJob(task, "diffusion", "diffusion", list(self.s.diffusion_args)))
             for pref in self.s.filtered_preferences:
@@ -525,22 +557,35 @@ class Benchmark:
                     jobs.append(TrainJob(task, f"act_filtered_{pref}", "act", list(self.s.act_args), episodes=eps))
         for task in self.ablation_tasks():
             ckpt = str(self.ckpt(task, "restruct"))
+            base = self.restruct_args(task)
             jobs.append(TrainJob(task, "restruct_no_ac", "restruct",
-                                 [*self.s.restruct_args, "--policy.use_attention_clamp=false",
+                                 [*base, "--policy.use_attention_clamp=false",
                                   f"--policy.skeleton_path={ckpt}"], needs="restruct"))
             for k in self.s.pmm_trajs:
                 if k != reps:
                     jobs.append(TrainJob(task, f"restruct_pmm{k}", "restruct",
-                                         [*self.s.restruct_args, f"--policy.extraction.representative_min={k}",
+                                         [*base, f"--policy.extraction.representative_min={k}",
                                           "--policy.extraction.representative_fraction=1e-9"]))
-            n = self.s.episodes
+            n = self.s.episodes_of(task)
             for frac in self.s.data_fractions:
                 if frac < 1.0:
                     keep = list(range(max(1, round(frac * n))))
                     jobs.append(TrainJob(task, f"restruct_data{round(100 * frac)}", "restruct",
-                                         [*self.s.restruct_args, f"--policy.skeleton_path={ckpt}"],
+                                         [*base, f"--policy.skeleton_path={ckpt}"],
                                          episodes=keep, needs="restruct"))
         return jobs
+
+    def restruct_args(self, task: str) -> list[str]:
+        """restruct's extra ``lerobot-train`` flags on ``task``: its ready config's model options (if the
+        suite uses them; the LR decay then spans the suite's steps), then the suite's own."""
+        if not self.s.ready_configs:
+            return list(self.s.restruct_args)
+        from lerobot_restruct.configs import policy_flags
+
+        # The suite, not the ready config, decides how many demonstrations are representative.
+        own = frozenset({"extraction.representative_fraction", "extraction.representative_min"})
+        return [*policy_flags(task, exclude=own), f"--policy.scheduler_decay_steps={self.s.steps_of(task)}",
+                *self.s.restruct_args]
 
     def train_argv(self, job: TrainJob) -> list[str]:
         """The exact lerobot-train argv of a training job."""
@@ -550,9 +595,9 @@ class Benchmark:
             f"--dataset.root={self.data_root(job.task)}",
             "--policy.push_to_hub=false",
             f"--policy.device={self.o.device}",
-            f"--steps={self.s.steps}",
+            f"--steps={self.s.steps_of(job.task)}",
             f"--batch_size={self.batch_size(job.policy_type)}",
-            f"--save_freq={self.s.steps}",
+            f"--save_freq={self.s.steps_of(job.task)}",
             "--num_workers=0",
             "--wandb.enable=false",
             "--seed=1000",
@@ -605,7 +650,8 @@ class Benchmark:
                 _log(f"  train: {skipped} run(s) reused or not run")
 
             def done(job: TrainJob, rc: int, wall: float) -> None:
-                rec = {"rc": rc, "wall_s": wall, "policy_type": job.policy_type, "steps": self.s.steps,
+                rec = {"rc": rc, "wall_s": wall, "policy_type": job.policy_type,
+                       "steps": self.s.steps_of(job.task),
                        "batch_size": self.batch_size(job.policy_type), "episodes": job.episodes,
                        "argv": ["lerobot-train", *self.train_argv(job)], "launcher": self.o.launcher}
                 _write_json(self.train_record(job.task, job.method), rec)
@@ -1283,9 +1329,31 @@ def _provenance(res: dict[str, Any], what: str = "") -> str:
     s = res["suite"]
     seeds = ",".join(str(x) for x in s["eval_seeds"])
     return (f"*{what}Command: `{res['command']}`; evaluation seeds {seeds} x {s['eval_episodes']} episodes "
-            f"(= {len(s['eval_seeds']) * s['eval_episodes']} rollouts a cell); training: {s['steps']} steps, batch "
-            f"{s['batch_size']}{_restruct_batch(s)}, seed 1000, {s['episodes']} demonstrations a task (generation "
-            f"seed 0); machine: {res['machine']}; commit {res['commit']}, {res['date']}.*")
+            f"(= {len(s['eval_seeds']) * s['eval_episodes']} rollouts a cell); training: {_budget_text(s)}, batch "
+            f"{s['batch_size']}{_restruct_batch(s)}, seed 1000 (demonstrations: generation seed 0)"
+            f"{_ready_text(s)}; machine: {res['machine']}; commit {res['commit']}, {res['date']}.*")
+
+
+def _task_budget(s: dict[str, Any], task: str) -> tuple[int, int]:
+    """(demonstrations, steps) of ``task`` in the suite dict ``s`` (``asdict(Suite)``)."""
+    b = (s.get("budgets") or {}).get(task) or {}
+    episodes = b.get("episodes")
+    steps = b.get("steps")
+    return (s["episodes"] if episodes is None else episodes, s["steps"] if steps is None else steps)
+
+
+def _budget_text(s: dict[str, Any]) -> str:
+    """``500 steps, 50 demonstrations a task``, or the per-task budgets where the suite has them."""
+    per = {t: _task_budget(s, t) for t in s["tasks"]}
+    if len(set(per.values())) <= 1:
+        n, steps = next(iter(per.values()), (s["episodes"], s["steps"]))
+        return f"{steps} steps, {n} demonstrations a task"
+    return "steps / demonstrations per task " + ", ".join(f"{t} {st:,} / {n}" for t, (n, st) in per.items())
+
+
+def _ready_text(s: dict[str, Any]) -> str:
+    return ("; restruct with its task's ready config (`configs/policy/<task>.json`)" if s.get("ready_configs")
+            else "")
 
 
 def _restruct_batch(s: dict[str, Any]) -> str:
@@ -1297,7 +1365,7 @@ def _made_by(res: dict[str, Any]) -> str:
     """The one-line provenance under each table."""
     s = res["suite"]
     return (f"*Made by `{res['command']}`; seeds {','.join(str(x) for x in s['eval_seeds'])} x "
-            f"{s['eval_episodes']} episodes; {s['steps']} training steps, batch {s['batch_size']}"
+            f"{s['eval_episodes']} episodes; training: {_budget_text(s)}, batch {s['batch_size']}"
             f"{_restruct_batch(s)}; machine: {res['machine']}.*")
 
 
@@ -1321,7 +1389,9 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
     out.append(
         "Model sizes: ACT " + (" ".join(f"`{a}`" for a in s["act_args"]) or "LeRobot defaults")
         + "; Diffusion " + (" ".join(f"`{a}`" for a in s["diffusion_args"]) or "LeRobot defaults")
-        + "; ReStruct " + (" ".join(f"`{a}`" for a in s["restruct_args"]) or "defaults")
+        + "; ReStruct " + (" ".join(f"`{a}`" for a in s["restruct_args"])
+                           or ("each task's ready config (`configs/policy/<task>.json`; the exact flags are in each "
+                               "run's `train.json`)" if s.get("ready_configs") else "defaults"))
         + f", {max(s['pmm_trajs'])} representative trajectories. Everything else is LeRobot's default."
         + (" Observations include camera images." if s["pixels"] else " Observations: state and environment state.")
     )
@@ -1490,7 +1560,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
             elif r.get("reason"):
                 rows.append([t, m, "—", "—", "—", 0, r["reason"]])
             else:
-                n = len(r["episodes"]) if r.get("episodes") is not None else s["episodes"]
+                n = len(r["episodes"]) if r.get("episodes") is not None else _task_budget(s, t)[0]
                 rows.append([t, m, r["policy_type"], r["steps"], r["batch_size"], n,
                              f"{r['wall_s']:.0f}" if r["rc"] == 0 else f"fail (exit {r['rc']})"])
     if rows:
@@ -1519,7 +1589,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
     if rows:
         out.append(f"Steering against retraining: ReStruct's steering compute (parse, ground, DFA, product, replay) "
                    f"and the whole `lerobot-restruct steer` call (load, steer, save, pictures), against "
-                   f"`lerobot-train` of ACT on the demonstrations that satisfy the preference ({s['steps']} "
+                   f"`lerobot-train` of ACT on the demonstrations that satisfy the preference (the task's "
                    f"steps, batch {s['batch_size']}; wall time of the run, data loading and saving included).")
         out.append(table(["Task", "Pref", "Steer compute ms", "Steer CLI s", "ACT retrain s", "Demos kept",
                            "Retrain / steer"], rows))

@@ -50,8 +50,14 @@ def test_micro_suite_runs_every_stage(micro_run: tuple[int, Path, Path, Path]) -
             assert rec is not None, (task, method)
             assert rec["rc"] == 0 or rec.get("reason"), (task, method, rec)
             if rec["rc"] == 0:
-                assert rec["argv"][0] == "lerobot-train" and f"--steps={suite.steps}" in rec["argv"]
+                assert rec["argv"][0] == "lerobot-train" and f"--steps={suite.steps_of(task)}" in rec["argv"]
                 assert (out / "train" / task / method / "checkpoints" / "last" / "pretrained_model").is_dir()
+    # per-task budgets and the ready configs reach lerobot-train
+    assert suite.steps_of("skill_chain") == 2 != suite.steps_of("stack_cube")
+    sc = res["train"]["skill_chain"]["restruct"]["argv"]
+    assert "--policy.extraction.state_keys=observation.state" in sc and "--policy.scheduler_decay_steps=2" in sc
+    info = json.loads((out / "data" / "skill_chain" / "meta" / "info.json").read_text())
+    assert info["total_episodes"] == suite.episodes_of("skill_chain") == 6
     # reject filtering: the baselines' preference SRP comes from unsteered rollouts judged on the labels
     for task in suite.tasks:
         ev = res["eval"][task]

@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 
-from lerobot_restruct.skeleton import Skeleton
+from lerobot_restruct.skeleton import Skeleton, phase_quotient
 from lerobot_restruct.skeleton.extract import ExtractionConfig, extract, extract_skeleton
 from lerobot_restruct.skeleton.extract.structure import branching, isomorphic, minimize_structure
 from lerobot_restruct.skeleton.extract.synthetic import generate_episodes, two_branch_machine
@@ -116,3 +116,17 @@ def test_dataset_recorded_mode_after_mode_still_branches():
     mapping = _symbol_map(sk)
     br = {mapping[s]: t for s, t in branching(sk.pmm).items()}
     assert sorted(br) == ["b", "c"] and br["b"] != br["c"], str(sk.pmm)
+
+
+def test_phase_states_are_the_phase_quotient_of_the_history_skeleton(result):
+    _, episodes, res = result
+    seed = res.skeleton.meta["seed"]
+    phase = extract_skeleton(episodes, ExtractionConfig(seed=seed, states="phase"), progress=False)
+    expected = phase_quotient(res.skeleton)
+    got, want = phase.to_json(), expected.to_json()
+    assert got["meta"].pop("config") == {**want["meta"].pop("config"), "states": "phase"}
+    assert got == want  # the same skeleton apart from the recorded setting
+    # One state per observation phase (plus the start), never more than the history skeleton has.
+    assert set(phase.pmm.states) <= {"start", *(f"in_{s}" for s in phase.alphabet.symbols)}
+    assert phase.meta["phase_quotient"]["base_states"] == len(res.skeleton.pmm.states)
+    assert phase.meta["config"]["states"] == "phase"

@@ -38,6 +38,7 @@ def test_config_defaults_are_enaps_and_json_able():
         ("rnn_hidden_dim", 0, "rnn_hidden_dim"),
         ("cosine_threshold", 1.5, "cosine_threshold"),
         ("action_tolerance", -1.0, "action_tolerance"),
+        ("states", "quotient", "extraction.states must be one of"),
     ],
 )
 def test_config_rejects_bad_values(field, value, match):

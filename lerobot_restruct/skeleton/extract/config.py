@@ -11,6 +11,7 @@ from typing import Any
 
 FEATURE_TYPES = ("state", "image")
 ACTION_SCALES = ("maxabs", "none")
+STATE_KINDS = ("history", "phase")
 
 
 @dataclass
@@ -78,6 +79,12 @@ class ExtractionConfig:
             so q0 is itself a self-looping phase rather than a one-step state before it.
         min_edge_count: edges traversed fewer times than this in the final replay are pruned
             (their steps then stay in place); 1 keeps every traversed edge.
+        states: ``"history"`` (ENAP's history-dependent states, the default) or ``"phase"`` (the
+            extracted skeleton's phase quotient, ``skeleton.phase_quotient``: one state per
+            observation phase). On tasks whose demonstrations do the same skills in many orders
+            (``skill_chain``) history states never meet across orders, so compositional steering
+            has nothing to stitch; training the controller on the phase edges makes it learn the
+            very lists steering later filters (measured in BENCHMARKS.md, "Compositional steering").
 
     Representative trajectories (paper: 1/50 to 1/10 of the demos):
         representative_fraction, representative_min: keep ``max(min, ceil(fraction * N))``
@@ -131,6 +138,7 @@ class ExtractionConfig:
     pmm_episodes: int = 10
     merge_initial_run: bool = True
     min_edge_count: int = 1
+    states: str = "history"
 
     representative_fraction: float = 0.1
     representative_min: int = 10
@@ -150,6 +158,8 @@ class ExtractionConfig:
         """Raise ``ValueError`` naming the first bad setting."""
         if self.feature_type not in FEATURE_TYPES:
             raise ValueError(f"extraction.feature_type must be one of {FEATURE_TYPES}, got {self.feature_type!r}")
+        if self.states not in STATE_KINDS:
+            raise ValueError(f"extraction.states must be one of {STATE_KINDS}, got {self.states!r}")
         if self.action_scale not in ACTION_SCALES:
             raise ValueError(f"extraction.action_scale must be one of {ACTION_SCALES}, got {self.action_scale!r}")
         positive = (

@@ -13,6 +13,7 @@ from tqdm.auto import tqdm
 
 from ..episodes import EpisodeArrays
 from ..pmm import PMM, Edge, SkeletonError, Trajectory, fill_action_lists
+from ..replay import phase_quotient
 from ..skeleton import Skeleton
 from .alphabet_fit import AlphabetFit, fit_alphabet, label_table
 from .config import ExtractionConfig
@@ -222,6 +223,8 @@ def extract(
         feature_keys=keys,
         meta=meta,
     ).validate()
+    if config.states == "phase":
+        skeleton = phase_quotient(skeleton).validate()
     timings["trajectories"] = time.perf_counter() - t3
     timings["total"] = time.perf_counter() - t0
     stages.update(1)
