@@ -18,6 +18,7 @@ from lerobot_restruct.skeleton import (
     SteeringError,
     Trajectory,
     fill_action_lists,
+    is_phase_skeleton,
     phase_quotient,
     replay,
     split_product_state,
@@ -136,6 +137,20 @@ def test_phase_join_stitches_what_the_state_join_cannot() -> None:
     refilled = fill_action_lists(pmm.copy(), r.skeleton.trajectories)
     for e, f in zip(pmm.edges, refilled.edges, strict=True):
         assert sorted((a.episode, a.frame) for a in e.actions) == sorted((a.episode, a.frame) for a in f.actions)
+
+
+def test_auto_join_on_a_phase_skeleton_is_the_phase_join() -> None:
+    sk = _history_skeleton()
+    dfa = _a_b_c()
+    q = phase_quotient(sk)
+    assert is_phase_skeleton(q) and not is_phase_skeleton(sk)
+    state = replay(q, dfa, mode="compositional", join="state")  # the quotient's states meet: a plan exists
+    auto = replay(q, dfa, mode="compositional")
+    phase = replay(q, dfa, mode="compositional", join="phase")
+    assert state.join == "state" and auto.join == "phase"
+    assert _dump(auto.skeleton) == _dump(phase.skeleton)
+    # The phase join keeps only direct steps, so its lists are never longer than the state join's.
+    assert auto.skeleton.pmm.num_actions() <= state.skeleton.pmm.num_actions()
 
 
 def test_phase_join_fails_cleanly_when_a_step_was_never_demonstrated() -> None:

@@ -80,7 +80,11 @@ chain; the phase quotient builds that graph from the demonstrations:
   gives exactly the action lists. ``meta["steering"][-1]["join"]`` records the join.
 * ``join="auto"`` (default of compositional mode) uses the state join when it stitches a
   plan and the phase join otherwise: the state join is finer (it keeps what the history
-  RNN tells apart), the phase join reaches the plans it cannot.
+  RNN tells apart), the phase join reaches the plans it cannot. On a skeleton whose states
+  already are phases (``phase_quotient``, or ``extraction.states="phase"``) it uses the phase
+  join: joining at those states is joining at phases, and the phase join also keeps only the
+  direct steps (``PROGRESS_SLACK``), which the state join does not (measured on skill_chain:
+  the state join's plan stalls at the first skill, the phase join's does not).
 * Limits of the phase join: it is only as good as the alphabet. Phases are clusters; if one
   cluster spans two skills, the DFA over clusters cannot tell them apart (see
   ``docs/steering.md`` on skill_chain, where the robot state alone separates the skills).
@@ -500,7 +504,7 @@ def replay(skeleton: Skeleton, dfa: DFA, mode: ReplayMode = "strict", join: Join
 
     if mode == "strict":
         return _strict(skeleton, dfa, order, pedges, runs, rejected)
-    if join == "phase":
+    if join == "phase" or (join == "auto" and is_phase_skeleton(skeleton)):
         return _phase_compositional(skeleton, dfa, live, letter, rejected)
     try:
         return _compositional(skeleton, dfa, live, letter, rejected, len(order), len(pedges))
@@ -685,6 +689,11 @@ def _quotient_parts(skeleton: Skeleton) -> tuple[PMM, list[list[str]], list[list
         counts.items(), key=lambda kv: (names.index(kv[0][0]), kv[0][1]))]
     accepting = None if base.accepting is None else [n for n in names if n in ends]
     return PMM(names, list(base.alphabet), START_PHASE, edges, accepting), paths, usable
+
+
+def is_phase_skeleton(skeleton: Skeleton) -> bool:
+    """Whether ``skeleton``'s states are observation phases (it is a ``phase_quotient``, or steered from one)."""
+    return "phase_quotient" in skeleton.meta
 
 
 def phase_quotient(skeleton: Skeleton) -> Skeleton:
