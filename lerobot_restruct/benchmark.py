@@ -193,7 +193,11 @@ SUITES: dict[str, Suite] = {
         episodes=50, steps=500, batch_size=32, eval_episodes=10, eval_seeds=(0, 1),
         ablation_tasks=("stack_cube",), pmm_trajs=(10, 30, 50), data_fractions=(0.5, 0.75, 1.0),
         filtered_preferences=("phi1",), tube_task="skill_chain", tube_rollouts=64, tube_noise=0.1,
-        latency_calls=200, eval_batch=10, restruct_batch_size=256,
+        latency_calls=200, eval_batch=10, restruct_batch_size=256, ready_configs=True,
+        # Measured on 2 cores (BENCHMARKS.md, "Suite budgets"): the smallest data and steps at which restruct,
+        # trained with the task's ready config, does each task; every policy of a task gets the same budget.
+        budgets={"peg_insert": TaskBudget(episodes=200, steps=2500), "seq_push": TaskBudget(episodes=100, steps=2000),
+                 "skill_chain": TaskBudget(episodes=50, steps=2000)},
     ),
     "full": Suite(
         name="full",
@@ -202,6 +206,7 @@ SUITES: dict[str, Suite] = {
         eval_seeds=(0, 1, 2, 3, 4, 5, 6, 7), ablation_tasks=("stack_cube", "peg_insert", "seq_push"),
         pmm_trajs=(10, 30, 50), data_fractions=(0.5, 0.75, 1.0), filtered_preferences=("phi1", "phi2", "phi3"),
         tube_task="skill_chain", tube_rollouts=64, tube_noise=0.1, latency_calls=1000, pixels=True,
+        ready_configs=True, budgets={"peg_insert": TaskBudget(episodes=600)},
         act_args=NO_PRETRAINED_BACKBONE + ("--policy.optimizer_lr=1e-4",),
         diffusion_args=NO_PRETRAINED_BACKBONE + ("--policy.crop_shape=[84,84]",),
         eval_batch=16,
@@ -509,9 +514,10 @@ class Benchmark:
         """The tasks the trained ablations run on."""
         return [t for t in self.s.ablation_tasks if t in self.s.tasks]
 
-    def main_reps(self) -> int:
-        """The number of representative trajectories of the main restruct model."""
-        return max(self.s.pmm_trajs)
+    def main_reps(self, task: str) -> int:
+        """The number of representative trajectories of the main restruct model on ``task``: every demonstration
+        (at least the PMM-data ablation's largest count)."""
+        return _main_reps(asdict(self.s), task)
 
     # -- stage 1: datasets --------------------------------------------------------------------------
     def stage_data(self) -> None:
@@ -544,11 +550,13 @@ class Benchmark:
     def train_jobs(self) -> list[TrainJob]:
         """Every training run of the suite, main models first."""
         jobs: list[TrainJob] = []
-        reps = self.main_reps()
-        rep_args = [f"--policy.extraction.representative_min={reps}",
-                    "--policy.extraction.representative_fraction=1e-9"]
+
+        def rep_args(k: int) -> list[str]:
+            return [f"--policy.extraction.representative_min={k}", "--policy.extraction.representative_fraction=1e-9"]
+
         for task in self.s.tasks:
-            jobs.append(TrainJob(task, "restruct", "restruct", [*self.restruct_args(task), *rep_args]))
+            jobs.append(TrainJob(task, "restruct", "restruct", [*self.restruct_args(task),
+                                                                *rep_args(self.main_reps(task))]))
             jobs.append(TrainJob(task, "act", "act", list(self.s.act_args)))
             jobs.append(TrainJob(task, "diffusion", "diffusion", list(self.s.diffusion_args)))
             for pref in self.s.filtered_preferences:
@@ -562,10 +570,8 @@ class Benchmark:
                                  [*base, "--policy.use_attention_clamp=false",
                                   f"--policy.skeleton_path={ckpt}"], needs="restruct"))
             for k in self.s.pmm_trajs:
-                if k != reps:
-                    jobs.append(TrainJob(task, f"restruct_pmm{k}", "restruct",
-                                         [*base, f"--policy.extraction.representative_min={k}",
-                                          "--policy.extraction.representative_fraction=1e-9"]))
+                if k < self.main_reps(task):
+                    jobs.append(TrainJob(task, f"restruct_pmm{k}", "restruct", [*base, *rep_args(k)]))
             n = self.s.episodes_of(task)
             for frac in self.s.data_fractions:
                 if frac < 1.0:
@@ -676,15 +682,14 @@ class Benchmark:
             prefs = self.prefs(task)
             if not prefs:
                 continue
-            for method in self.ablation_methods():
+            for method in self.ablation_methods(task):
                 out.append((task, method, "strict", prefs[0]))
         return out
 
-    def ablation_methods(self) -> list[str]:
-        """The restruct variants trained for the ablations."""
-        reps = self.main_reps()
+    def ablation_methods(self, task: str) -> list[str]:
+        """The restruct variants trained for the ablations on ``task``."""
         methods = ["restruct_no_ac"]
-        methods += [f"restruct_pmm{k}" for k in self.s.pmm_trajs if k != reps]
+        methods += [f"restruct_pmm{k}" for k in self.s.pmm_trajs if k < self.main_reps(task)]
         methods += [f"restruct_data{round(100 * f)}" for f in self.s.data_fractions if f < 1.0]
         return methods
 
@@ -1342,6 +1347,12 @@ def _task_budget(s: dict[str, Any], task: str) -> tuple[int, int]:
     return (s["episodes"] if episodes is None else episodes, s["steps"] if steps is None else steps)
 
 
+def _main_reps(s: dict[str, Any], task: str) -> int:
+    """Representative trajectories of the main restruct model on ``task``: every demonstration, at least the
+    PMM-data ablation's largest count (with fewer demonstrations, all of them are representative anyway)."""
+    return max(max(s["pmm_trajs"]), _task_budget(s, task)[0])
+
+
 def _budget_text(s: dict[str, Any]) -> str:
     """``500 steps, 50 demonstrations a task``, or the per-task budgets where the suite has them."""
     per = {t: _task_budget(s, t) for t in s["tasks"]}
@@ -1392,7 +1403,8 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
         + "; ReStruct " + (" ".join(f"`{a}`" for a in s["restruct_args"])
                            or ("each task's ready config (`configs/policy/<task>.json`; the exact flags are in each "
                                "run's `train.json`)" if s.get("ready_configs") else "defaults"))
-        + f", {max(s['pmm_trajs'])} representative trajectories. Everything else is LeRobot's default."
+        + ", every demonstration representative (the action lists hold all of them). Everything else is "
+        "LeRobot's default."
         + (" Observations include camera images." if s["pixels"] else " Observations: state and environment state.")
     )
     st = res.get("stage_times") or {}
@@ -1512,11 +1524,16 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
             out.append("### Appendix: representative trajectories for the PMM (PMM-data ablation, phi1)")
             header = ["Method"] + [f"{t} {c}" for t in ab for c in ("Base SR", "phi1 SR", "phi1 SRP")]
             rows = []
-            top = max(s["pmm_trajs"])
-            for k in sorted(s["pmm_trajs"], reverse=True):
-                m = "restruct" if k == top else f"restruct_pmm{k}"
-                row = [f"**ReStruct ({k} trajs)**" if k == top else f"- {k} trajs"]
-                for t in ab:
+            mains = [_main_reps(s, t) for t in ab]
+            for k in [None, *sorted(s["pmm_trajs"], reverse=True)]:
+                if k is not None and all(k >= n for n in mains):
+                    continue  # that count is the main model's (every demonstration) on each task
+                row = [f"**ReStruct (all {' / '.join(str(n) for n in mains)} trajs)**" if k is None else f"- {k} trajs"]
+                for t, n in zip(ab, mains, strict=True):
+                    if k is not None and k >= n:
+                        row += ["—"] * 3
+                        continue
+                    m = "restruct" if k is None else f"restruct_pmm{k}"
                     b, r = _get(res, t, f"{m}__base"), _get(res, t, f"{m}__strict__phi1")
                     row += [_cell(b, "sr"), _cell(r, "sr"), _cell(r, "srp")]
                 rows.append(row)
