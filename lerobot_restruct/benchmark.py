@@ -989,12 +989,13 @@ class Benchmark:
         _write_json(manifest_path, manifest)
 
     def best_baseline(self, task: str, pref: str | None) -> str | None:
-        """The reject-filtering baseline with the highest SRP for ``pref`` (Base SR when ``pref`` is None)."""
+        """The reject-filtering baseline with the highest judged SRP (``_judged_srp``) for ``pref`` (Base SR when
+        ``pref`` is None)."""
         best, score = None, -1.0
         for method in ("act", "diffusion"):
             r = self.result(task, f"{method}__base" if pref is None else f"{method}__rf__{pref}")
             if r is not None:
-                s = r["sr"] if pref is None else r["srp"]
+                s = r["sr"] if pref is None else _judged_srp(r)
                 if s > score:
                     best, score = method, s
         return best
@@ -1142,11 +1143,12 @@ class Benchmark:
                 if rs is not None and rs.get("unsteerable"):
                     rs = {"srp": 0.0, "sr": 0.0}  # not steerable: ReStruct cannot satisfy it at all
                 row: dict[str, Any] = {"task": task, "preference": pref, "best_baseline": bb,
-                                       "restruct_srp": rs["srp"] if rs else None,
-                                       "baseline_srp": rb["srp"] if rb else None,
+                                       "restruct_srp": _judged_srp(rs), "baseline_srp": _judged_srp(rb),
+                                       "metric": "5/5" if rb and rb.get("k_of_5") else "SRP",
                                        "restruct_base_sr": r_base["sr"] if r_base else None,
                                        "baseline_base_sr": b_base["sr"] if b_base else None}
-                row["srp_margin_met"] = (None if rs is None or rb is None else rs["srp"] - rb["srp"] >= 0.30 - 1e-9)
+                row["srp_margin_met"] = (None if rs is None or rb is None
+                                         else row["restruct_srp"] - row["baseline_srp"] >= 0.30 - 1e-9)
                 row["base_sr_met"] = (None if r_base is None or b_base is None
                                       else r_base["sr"] >= b_base["sr"] - 0.05 - 1e-9)
                 rows.append(row)
@@ -1345,6 +1347,19 @@ def _task_budget(s: dict[str, Any], task: str) -> tuple[int, int]:
     episodes = b.get("episodes")
     steps = b.get("steps")
     return (s["episodes"] if episodes is None else episodes, s["steps"] if steps is None else steps)
+
+
+def _judged_srp(r: dict[str, Any] | None) -> float | None:
+    """The preference score the targets judge: SRP, or on a skill-order task (``k_of_5`` in the result) the share
+    of rollouts doing all five skills in the asked order (paper Table 3), which the persistent skill labels
+    judge; the SRP there is over the phase labels the formula is written in (the arm reached each object in
+    order), which a rollout can satisfy without operating the objects."""
+    if r is None:
+        return None
+    k = r.get("k_of_5")
+    if k:
+        return k["5/5"]
+    return r.get("srp", 0.0)
 
 
 def _main_reps(s: dict[str, Any], task: str) -> int:
@@ -1651,11 +1666,14 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
             def yn(v: bool | None) -> str:
                 return "n/a" if v is None else ("met" if v else "**missed**")
             rows.append([r["task"], r["preference"], METHOD_NAMES.get(r["best_baseline"] or "", "—"),
-                         _pct(r["restruct_srp"]), _pct(r["baseline_srp"]), yn(r["srp_margin_met"]),
+                         r.get("metric", "SRP"), _pct(r["restruct_srp"]), _pct(r["baseline_srp"]),
+                         yn(r["srp_margin_met"]),
                          _pct(r["restruct_base_sr"]), _pct(r["baseline_base_sr"]), yn(r["base_sr_met"])])
         out.append("Issue targets: ReStruct's SRP at least 30 points above the best reject-filtering baseline's, "
-                   "and its Base SR within 5 points of the best baseline's.")
-        out.append(table(["Task", "Pref", "Best baseline", "ReStruct SRP", "Baseline SRP", "SRP +30",
+                   "and its Base SR within 5 points of the best baseline's. On skill_chain the score judged is 5/5 "
+                   "(all five skills done in the asked order, on the skills' persistent labels, as Table 3), not "
+                   "the SRP over the phase labels the formula is written in.")
+        out.append(table(["Task", "Pref", "Best baseline", "Judged", "ReStruct", "Baseline", "+30",
                            "ReStruct Base SR", "Baseline Base SR", "Base SR -5"], rows))
     return "\n\n".join(out) + "\n"
 
