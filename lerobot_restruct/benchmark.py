@@ -620,6 +620,16 @@ class Benchmark:
             return self.s.restruct_batch_size
         return self.s.batch_size
 
+    def estimated_cost(self, job: TrainJob) -> float:
+        """A rough CPU cost of a training run, only to order the runs: its steps times a per-step cost measured
+        on the 2-core dev box (Diffusion 0.23 s, ACT 0.13 s at batch 32; restruct at batch 256 grows with the
+        demonstrations in its action lists, 0.07 s at 50 to 0.45 s at 200)."""
+        steps = self.s.steps_of(job.task)
+        if job.policy_type != "restruct":
+            return steps * {"diffusion": 0.23, "act": 0.13}.get(job.policy_type, 0.2)
+        demos = len(job.episodes) if job.episodes is not None else self.s.episodes_of(job.task)
+        return steps * max(0.07, 0.0022 * demos)
+
     def trained(self, task: str, method: str) -> bool:
         """Whether ``method`` on ``task`` has a finished checkpoint."""
         rec = self.train_record(task, method)
@@ -628,9 +638,8 @@ class Benchmark:
     def stage_train(self) -> None:
         """Stage: train every policy with lerobot-train (longest first, reusing finished runs)."""
         jobs = self.train_jobs()
-        # Longest runs first (Diffusion, then ACT, then restruct), so that parallel runs finish together.
-        cost = {"diffusion": 0, "act": 1, "restruct": 2}
-        waves = [sorted((j for j in jobs if (j.needs is None) == first), key=lambda j: cost[j.policy_type])
+        # Longest runs first, so that parallel runs finish together (the classic LPT schedule).
+        waves = [sorted((j for j in jobs if (j.needs is None) == first), key=self.estimated_cost, reverse=True)
                  for first in (True, False)]
         for wave in waves:
             items = []

@@ -130,3 +130,17 @@ def test_report_marks_missing_cells(tmp_path: Path) -> None:
     }
     text = render_report(res)
     assert "n/s" in text and "fail" in text and "boom" in text
+
+
+def test_small_suite_budgets_and_schedule(tmp_path: Path) -> None:
+    """Per-task budgets reach the argv, and the longest runs are scheduled first (no training here)."""
+    bench = benchmark.Benchmark(benchmark.Options(suite=SUITES["small"], output_dir=tmp_path))
+    jobs = bench.train_jobs()
+    by_key = {(j.task, j.method): j for j in jobs}
+    peg = bench.train_argv(by_key[("peg_insert", "restruct")])
+    assert "--steps=2500" in peg and "--policy.entry_lists=with_loop" in peg  # budget and ready config
+    assert "--policy.extraction.representative_min=200" in peg  # every demonstration is representative
+    assert "--steps=500" in bench.train_argv(by_key[("stack_cube", "diffusion")])
+    order = sorted(jobs, key=bench.estimated_cost, reverse=True)
+    rank = {(j.task, j.method): i for i, j in enumerate(order)}
+    assert rank[("peg_insert", "restruct")] < rank[("seq_push", "act")] < rank[("stack_cube", "diffusion")]
