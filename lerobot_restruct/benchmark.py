@@ -521,18 +521,22 @@ class Benchmark:
 
     # -- stage 1: datasets --------------------------------------------------------------------------
     def stage_data(self) -> None:
-        """Stage: generate every task's dataset (reused when present)."""
+        """Stage: generate every task's dataset (reused when present with the suite's number of demonstrations)."""
         from lerobot_restruct.envs.generate import generate_dataset
 
         for task in self.s.tasks:
             root = self.data_root(task)
-            if (root / "meta" / "info.json").is_file() and not self.redo("data"):
-                _log(f"  data {task}: reusing {root}")
-                continue
+            n = self.s.episodes_of(task)
+            info = root / "meta" / "info.json"
+            if info.is_file() and not self.redo("data"):
+                have = _read_json(info).get("total_episodes")
+                if have == n:
+                    _log(f"  data {task}: reusing {root}")
+                    continue
+                _log(f"  data {task}: {root} holds {have} demonstrations, the suite asks for {n}: generating again")
             if root.exists():
                 shutil.rmtree(root)
             t0 = time.perf_counter()
-            n = self.s.episodes_of(task)
             generate_dataset(task, n, root, seed=0, pixels=self.s.pixels)
             _log(f"  data {task}: {n} demonstrations in {time.perf_counter() - t0:.1f} s -> {root}")
 
@@ -630,6 +634,16 @@ class Benchmark:
         demos = len(job.episodes) if job.episodes is not None else self.s.episodes_of(job.task)
         return steps * max(0.07, 0.0022 * demos)
 
+    def up_to_date(self, job: TrainJob) -> bool:
+        """Whether ``job`` finished earlier with the very argv it would run now, on the current dataset (a
+        changed budget, flag or dataset retrains it; steering and evaluation follow the newer checkpoint)."""
+        if not self.trained(job.task, job.method):
+            return False
+        rec = self.train_record(job.task, job.method)
+        if _read_json(rec).get("argv") != ["lerobot-train", *self.train_argv(job)]:
+            return False
+        return not _stale(rec, self.data_root(job.task) / "meta" / "info.json")
+
     def trained(self, task: str, method: str) -> bool:
         """Whether ``method`` on ``task`` has a finished checkpoint."""
         rec = self.train_record(task, method)
@@ -644,7 +658,7 @@ class Benchmark:
         for wave in waves:
             items = []
             for job in wave:
-                if self.trained(job.task, job.method) and not self.redo("train"):
+                if self.up_to_date(job) and not self.redo("train"):
                     continue
                 if job.needs and not self.trained(job.task, job.needs):
                     self._fail(f"train {job.task}/{job.method}: skipped, {job.needs} did not train")

@@ -105,6 +105,20 @@ def test_micro_report_has_every_table(micro_run: tuple[int, Path, Path, Path]) -
     assert "keep me" in again
 
 
+def test_a_rerun_retrains_only_what_changed(micro_run: tuple[int, Path, Path, Path]) -> None:
+    _, out, _, _ = micro_run
+    suite = SUITES["micro"]
+    same = benchmark.Benchmark(benchmark.Options(suite=suite, output_dir=out))
+    jobs = [j for j in same.train_jobs() if same.trained(j.task, j.method)]
+    assert jobs and all(same.up_to_date(j) for j in jobs)
+    # More steps by default: stack_cube's runs are stale, skill_chain's (its own budget) are not.
+    more = benchmark.Benchmark(benchmark.Options(suite=benchmark.replace(suite, steps=suite.steps + 1),
+                                                 output_dir=out))
+    stale = {(j.task, j.method) for j in more.train_jobs() if more.trained(j.task, j.method) and not more.up_to_date(j)}
+    assert ("stack_cube", "restruct") in stale and ("stack_cube", "act") in stale
+    assert not any(task == "skill_chain" for task, _ in stale)
+
+
 def test_replace_section_keeps_other_sections(tmp_path: Path) -> None:
     md = tmp_path / "B.md"
     md.write_text("# B\n\n## A\n\na\n\n## Suite benchmark (x)\n\nold\n\n## C\n\nc\n")
