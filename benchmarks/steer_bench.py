@@ -46,7 +46,10 @@ def task_extraction(task: str) -> dict[str, Any]:
 def suite_skeleton(task: str, episodes: int, cache: Path) -> Skeleton:
     """The task's skeleton, as training builds it: ``episodes`` generated demos, the extraction settings
     of ``configs/policy/<task>.json``; from the cache when it is there (else extracted, then cached)."""
-    path = cache / f"{task}_{episodes}.skeleton.json"
+    settings = task_extraction(task)
+    # The state kind is part of the cache key: a phase skeleton is another skeleton of the same demos.
+    kind = "" if settings.get("states", "history") == "history" else f"_{settings['states']}"
+    path = cache / f"{task}_{episodes}{kind}.skeleton.json"
     if path.is_file():
         return Skeleton.load(path)
     from lerobot_restruct.envs.generate import generate_dataset
@@ -55,7 +58,6 @@ def suite_skeleton(task: str, episodes: int, cache: Path) -> Skeleton:
     root = cache / f"{task}_{episodes}_dataset"
     if not (root / "meta" / "info.json").is_file():
         generate_dataset(task, episodes, root, seed=0, progress=False)
-    settings = task_extraction(task)
     sk = extract_from_dataset(root, config=ExtractionConfig(**settings), progress=False)
     cache.mkdir(parents=True, exist_ok=True)
     sk.save(path)
