@@ -83,8 +83,8 @@ chain; the phase quotient builds that graph from the demonstrations:
   RNN tells apart), the phase join reaches the plans it cannot. On a skeleton whose states
   already are phases (``phase_quotient``, or ``extraction.states="phase"``) it uses the phase
   join: joining at those states is joining at phases, and the phase join also keeps only the
-  direct steps (``PROGRESS_SLACK``), which the state join does not (measured on skill_chain:
-  the state join's plan stalls at the first skill, the phase join's does not).
+  direct steps (``PROGRESS_SLACK``), which the state join does not (measured on skill_chain, one
+  checkpoint steered for phi1 both ways: state join SRP 0%, phase join 100%; BENCHMARKS.md).
 * Limits of the phase join: it is only as good as the alphabet. Phases are clusters; if one
   cluster spans two skills, the DFA over clusters cannot tell them apart (see
   ``docs/steering.md`` on skill_chain, where the robot state alone separates the skills).
