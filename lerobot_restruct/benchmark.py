@@ -159,13 +159,11 @@ class Suite:
 
     def episodes_of(self, task: str) -> int:
         """Demonstrations generated for ``task``."""
-        b = self.budgets.get(task)
-        return b.episodes if b is not None and b.episodes is not None else self.episodes
+        return _task_budget(asdict(self), task)[0]
 
     def steps_of(self, task: str) -> int:
         """Training steps of every policy on ``task``."""
-        b = self.budgets.get(task)
-        return b.steps if b is not None and b.steps is not None else self.steps
+        return _task_budget(asdict(self), task)[1]
 
 
 # The micro suite only proves that every stage runs and every table is filled (CI, < 90 s); its
@@ -635,14 +633,18 @@ class Benchmark:
         return steps * max(0.07, 0.0022 * demos)
 
     def up_to_date(self, job: TrainJob) -> bool:
-        """Whether ``job`` finished earlier with the very argv it would run now, on the current dataset (a
-        changed budget, flag or dataset retrains it; steering and evaluation follow the newer checkpoint)."""
+        """Whether ``job`` finished earlier with the very argv it would run now, on the current dataset and (for a
+        run that reuses another's skeleton) after that run (a changed budget, flag, dataset or skeleton retrains
+        it; steering and evaluation follow the newer checkpoint)."""
         if not self.trained(job.task, job.method):
             return False
         rec = self.train_record(job.task, job.method)
         if _read_json(rec).get("argv") != ["lerobot-train", *self.train_argv(job)]:
             return False
-        return not _stale(rec, self.data_root(job.task) / "meta" / "info.json")
+        inputs = [self.data_root(job.task) / "meta" / "info.json"]
+        if job.needs:
+            inputs.append(self.train_record(job.task, job.needs))
+        return not _stale(rec, *inputs)
 
     def trained(self, task: str, method: str) -> bool:
         """Whether ``method`` on ``task`` has a finished checkpoint."""
@@ -1167,7 +1169,7 @@ class Benchmark:
                     rs = {"srp": 0.0, "sr": 0.0}  # not steerable: ReStruct cannot satisfy it at all
                 row: dict[str, Any] = {"task": task, "preference": pref, "best_baseline": bb,
                                        "restruct_srp": _judged_srp(rs), "baseline_srp": _judged_srp(rb),
-                                       "metric": "5/5" if rb and rb.get("k_of_5") else "SRP",
+                                       "metric": "5/5" if (rb or rs or {}).get("k_of_5") else "SRP",
                                        "restruct_base_sr": r_base["sr"] if r_base else None,
                                        "baseline_base_sr": b_base["sr"] if b_base else None}
                 row["srp_margin_met"] = (None if rs is None or rb is None

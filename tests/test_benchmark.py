@@ -117,6 +117,13 @@ def test_a_rerun_retrains_only_what_changed(micro_run: tuple[int, Path, Path, Pa
     stale = {(j.task, j.method) for j in more.train_jobs() if more.trained(j.task, j.method) and not more.up_to_date(j)}
     assert ("stack_cube", "restruct") in stale and ("stack_cube", "act") in stale
     assert not any(task == "skill_chain" for task, _ in stale)
+    # A retrained main model makes the runs that reuse its skeleton stale, not the others.
+    rec = same.train_record("stack_cube", "restruct")
+    later = rec.stat().st_mtime + 60
+    os.utime(rec, (later, later))
+    needs = {(j.task, j.method) for j in jobs if not same.up_to_date(j)}
+    assert ("stack_cube", "restruct_no_ac") in needs and ("stack_cube", "restruct_data50") in needs
+    assert ("stack_cube", "restruct") not in needs and ("stack_cube", "act") not in needs
 
 
 def test_replace_section_keeps_other_sections(tmp_path: Path) -> None:

@@ -30,7 +30,7 @@ def ready_config(task: str) -> dict[str, Any]:
 def _flag_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
-    if isinstance(value, list | dict):
+    if isinstance(value, list):  # nested dicts are walked into dotted flags by policy_flags
         return json.dumps(value, separators=(",", ":"))
     return str(value)
 
