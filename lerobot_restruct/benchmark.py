@@ -192,8 +192,8 @@ SUITES: dict[str, Suite] = {
         ablation_tasks=("stack_cube",), pmm_trajs=(10, 30, 50), data_fractions=(0.5, 0.75, 1.0),
         filtered_preferences=("phi1",), tube_task="skill_chain", tube_rollouts=64, tube_noise=0.1,
         latency_calls=200, eval_batch=10, restruct_batch_size=256, ready_configs=True,
-        # Measured on 2 cores (BENCHMARKS.md, "Suite budgets"): the smallest data and steps at which restruct,
-        # trained with the task's ready config, does each task; every policy of a task gets the same budget.
+        # Picked from runs on 2 cores (BENCHMARKS.md, "Suite budgets") to fit the suite's hour with ACT and
+        # Diffusion at the same steps; every policy of a task gets the same budget.
         budgets={"peg_insert": TaskBudget(episodes=200, steps=2500), "seq_push": TaskBudget(episodes=100, steps=2000),
                  "skill_chain": TaskBudget(episodes=50, steps=2000)},
     ),
