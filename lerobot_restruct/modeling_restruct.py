@@ -601,8 +601,18 @@ class RestructPolicy(PreTrainedPolicy):
         """Attention logits ``[B, L]`` over each row's list (``acts``: the gathered list actions)."""
         cfg = self.config
         if cfg.attention_keys == "distance":
-            diff = self.list_features[edge] - z[:, None, :]
-            return -(diff * diff * F.softplus(self.metric_raw)).sum(-1) / cfg.attention_temperature
+            # sum_d w_d (f_d - z_d)^2 expanded as f^2.w - 2 f.(w z) + z^2.w: two matrix products instead of
+            # three elementwise passes over the [B, L, D] items (training step 0.35 -> 0.19 s on peg_insert's
+            # 4096-item lists; BENCHMARKS.md, "Controller training speed").
+            w = F.softplus(self.metric_raw)
+            feats = self.list_features[edge]
+            if z.shape[0] < self.num_edges:
+                f_sq = (feats * feats) @ w
+            else:
+                f_sq = ((self.list_features * self.list_features) @ w)[edge]
+            cross = torch.bmm(feats, (w * z)[:, :, None]).squeeze(-1)
+            dist = f_sq - 2.0 * cross + ((z * z) @ w)[:, None]
+            return -dist / cfg.attention_temperature
         with_action = cfg.attention_keys == "state_action"
         if z.shape[0] < self.num_edges:  # fewer rows: gather the items first, then project them
             feats = self.list_features[edge]

@@ -280,6 +280,22 @@ def test_attention_keys(keys: str) -> None:
         _config(sk, attention_keys="action")
 
 
+@pytest.mark.parametrize("rows", [2, 64])  # fewer rows than edges (gather first) and more (project all)
+def test_distance_logits_are_the_weighted_squared_distance(rows: int) -> None:
+    sk = make_skeleton()
+    p = _policy(sk, attention_keys="distance")
+    gen = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        p.metric_raw.copy_(torch.randn(p.metric_raw.shape, generator=gen))
+    z = torch.randn(rows, p.feature_dim, generator=gen)
+    edge = torch.randint(0, p.num_edges, (rows,), generator=gen)
+    assert (rows < p.num_edges) == (rows == 2)
+    diff = p.list_features[edge] - z[:, None, :]
+    want = -(diff * diff * torch.nn.functional.softplus(p.metric_raw)).sum(-1) / p.config.attention_temperature
+    got = p._attention_logits(z, torch.zeros(rows, 1), edge, p.list_actions[edge])
+    assert torch.allclose(got, want, atol=1e-4)
+
+
 def test_entry_lists_with_loop() -> None:
     sk = make_skeleton()
     own, with_loop = (_policy(sk, entry_lists=mode) for mode in ("own", "with_loop"))
