@@ -188,10 +188,12 @@ SUITES: dict[str, Suite] = {
     ),
     "small": Suite(
         name="small", tasks=("stack_cube", "peg_insert", "seq_push", "skill_chain"), preferences=("phi1", "phi2"),
-        episodes=50, steps=500, batch_size=32, eval_episodes=10, eval_seeds=(0, 1),
+        # 40 rollouts a cell (was 20, whose +-10-point noise decided peg_insert phi1's target: BENCHMARKS.md,
+        # "peg_insert phi1 from the small suite, with more episodes"); the faster controller training paid for it.
+        episodes=50, steps=500, batch_size=32, eval_episodes=20, eval_seeds=(0, 1),
         ablation_tasks=("stack_cube",), pmm_trajs=(10, 30, 50), data_fractions=(0.5, 0.75, 1.0),
         filtered_preferences=("phi1",), tube_task="skill_chain", tube_rollouts=64, tube_noise=0.1,
-        latency_calls=200, eval_batch=10, restruct_batch_size=256, ready_configs=True,
+        latency_calls=200, eval_batch=20, restruct_batch_size=256, ready_configs=True,
         # Picked from runs on 2 cores (BENCHMARKS.md, "Suite budgets") to fit the suite's hour with ACT and
         # Diffusion at the same steps; every policy of a task gets the same budget.
         budgets={"peg_insert": TaskBudget(episodes=200, steps=2500), "seq_push": TaskBudget(episodes=100, steps=2000),
