@@ -89,7 +89,9 @@ class RestructConfig(PreTrainedConfig):
         list_leave_one_out: during training, leave each frame's own demonstration out of its action
             list (else it is always kept), as at test time, where the rollout is never in the lists.
             Off by default: on seq_push (100 demos, 3000 steps) it lowered base SR from 82.7% to 76.0%
-            and did not help steering (BENCHMARKS.md, "Training for steering").
+            and did not help steering (BENCHMARKS.md, "Training for steering"). On in the skill_chain
+            config, whose phi1 no demonstration performs: with it the compositional steering of phi1
+            did all five skills for more of the training seeds (BENCHMARKS.md, "Suite budgets").
         list_same_behaviour: during training, the probability that a frame's action list keeps only
             the items of demonstrations with the same behaviour as the frame's own (the same order in
             which the dataset's labels first hold; see ``skeleton.behaviour_signature``), on top of
