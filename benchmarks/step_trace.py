@@ -1,0 +1,73 @@
+"""Step-by-step trace of one rollout of a (steered) restruct policy: where a steered rollout goes wrong.
+
+Usage:
+    python benchmarks/step_trace.py POLICY_PATH TASK [--seed 0] [--from 0] [--to 320]
+
+Prints, for each step in the range: the product state the tracker is in, the target of the active edge,
+the length of its action list, the TCP position, the action sent, the attention's ``a_prt``, the largest
+attention weight, the clamp range and the ground-truth labels after the step (BENCHMARKS.md, "Why
+skill_chain phi1 reads 1/5").
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+import numpy as np
+import torch
+from lerobot.envs.utils import preprocess_observation
+
+from lerobot_restruct.envs import get_task, make_env
+from lerobot_restruct.evaluate import load_policy
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("policy_path")
+    ap.add_argument("task")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--from", dest="first", type=int, default=0)
+    ap.add_argument("--to", dest="last", type=int, default=10**6)
+    args = ap.parse_args()
+
+    policy, pre, post = load_policy(args.policy_path)
+    task, env = get_task(args.task), make_env(args.task)
+    edges = policy.skeleton.pmm.edges
+    rec: dict[str, Any] = {}
+    controller, logits = policy._controller, policy._attention_logits
+
+    def recording_controller(z: torch.Tensor, img: Any, edge: torch.Tensor, keep: Any = None) -> Any:
+        rec["out"] = controller(z, img, edge, keep)
+        return rec["out"]
+
+    def recording_logits(z: torch.Tensor, phi: torch.Tensor, edge: torch.Tensor, acts: torch.Tensor) -> torch.Tensor:
+        out = logits(z, phi, edge, acts)
+        rec["w"] = torch.softmax(out.masked_fill(~policy.list_mask[edge], float("-inf")), -1)
+        return out
+
+    policy._controller, policy._attention_logits = recording_controller, recording_logits  # type: ignore[method-assign]
+    obs, _ = env.reset(seed=args.seed)
+    policy.reset()
+    for t in range(task.max_episode_steps):
+        batch = preprocess_observation({k: np.stack([v]) for k, v in obs.items()})
+        batch["task"] = [task.description]
+        with torch.inference_mode():
+            action = post(policy.select_action(pre(batch))).numpy()[0]
+        e = policy._last_edges[0]
+        _, _, a_prt, lo, hi = (x[0].numpy() for x in rec["out"])
+        w = rec.get("w")
+        tcp = obs["agent_pos"][:3]
+        obs, _, term, trunc, info = env.step(action)
+        if args.first <= t <= args.last:
+            wmax = "" if w is None else f" wmax={float(w[0].max()):.2f}"
+            print(f"t{t:3d} {policy.current_states[0]:14s} ->{edges[e].target:14s} "
+                  f"n={int(policy.list_mask[e].sum()):4d} tcp={np.round(tcp, 3)} act={np.round(action, 2)} "
+                  f"prt={np.round(a_prt, 2)}{wmax} lo={np.round(lo, 2)} hi={np.round(hi, 2)} "
+                  f"{sorted(info['labels'])}")
+        if term or trunc or info.get("is_success"):
+            break
+
+
+if __name__ == "__main__":
+    main()
