@@ -37,8 +37,8 @@ def main() -> None:
     rec: dict[str, Any] = {}
     controller, logits = policy._controller, policy._attention_logits
 
-    def recording_controller(z: torch.Tensor, img: Any, edge: torch.Tensor, keep: Any = None) -> Any:
-        rec["out"] = controller(z, img, edge, keep)
+    def recording_controller(z: torch.Tensor, ctx: Any, edge: torch.Tensor, keep: Any = None) -> Any:
+        rec["out"] = controller(z, ctx, edge, keep)
         return rec["out"]
 
     def recording_logits(z: torch.Tensor, phi: torch.Tensor, edge: torch.Tensor, acts: torch.Tensor) -> torch.Tensor:

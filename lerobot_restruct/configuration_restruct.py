@@ -36,6 +36,13 @@ class RestructConfig(PreTrainedConfig):
         image_channels: conv channels of the small CNN used when the inputs include images.
         image_embed_dim: output width of the CNN branch (concatenated to the state embedding).
         use_images: feed image inputs (if the dataset has any) through the CNN branch.
+        controller_state_keys: observation keys the controller sees besides the skeleton's features,
+            e.g. ``["observation.environment_state"]``. They enter neither the alphabet (symbols,
+            tracking) nor the attention: like the image embedding, an MLP embedding of them (the keys
+            concatenated, normalised with the training dataset's mean/std, kept in the weights) goes
+            to the residual MLP. A skeleton over the robot state alone cannot tell a button still up
+            from one pressed; the env state can, so the residual can finish a press that the
+            attention, matching only the arm's state, reads as done. Default none.
 
     Attention (SoftAttn over the active edge's list):
         attention_dim: width of queries and keys. A key is ``W_k [item feature ; item action]``.
@@ -127,6 +134,7 @@ class RestructConfig(PreTrainedConfig):
     image_channels: list[int] = field(default_factory=lambda: [32, 64, 64])
     image_embed_dim: int = 64
     use_images: bool = True
+    controller_state_keys: list[str] = field(default_factory=list)
 
     attention_dim: int = 64
     attention_temperature: float = 1.0
@@ -188,6 +196,8 @@ class RestructConfig(PreTrainedConfig):
             raise ValueError(f"list_dropout must be in [0, 1), got {self.list_dropout}")
         if not 0.0 <= self.list_same_behaviour <= 1.0:
             raise ValueError(f"list_same_behaviour must be in [0, 1], got {self.list_same_behaviour}")
+        if len(set(self.controller_state_keys)) != len(self.controller_state_keys):
+            raise ValueError(f"controller_state_keys has a key twice: {self.controller_state_keys}")
         if self.skeleton is not None and not isinstance(self.skeleton, dict):
             raise ValueError(
                 f"RestructConfig.skeleton must be the JSON object of a Skeleton (Skeleton.to_json()), "
@@ -234,4 +244,16 @@ class RestructConfig(PreTrainedConfig):
             raise ValueError(
                 "restruct needs at least one observation input: 'observation.state', "
                 "'observation.environment_state' or an image; the dataset provides none of them"
+            )
+        missing = [k for k in self.controller_state_keys if k not in self.input_features]
+        if missing:
+            raise ValueError(
+                f"controller_state_keys {missing} are not inputs of the dataset (its inputs: "
+                f"{sorted(self.input_features)}); name observation keys the dataset has"
+            )
+        images = [k for k in self.controller_state_keys if k in self.image_features]
+        if images:
+            raise ValueError(
+                f"controller_state_keys {images} are images; images reach the controller through its CNN "
+                "(use_images), controller_state_keys takes state vectors"
             )

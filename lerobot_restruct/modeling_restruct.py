@@ -380,6 +380,28 @@ def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: str = "own
 # ---------------------------------------------------------------------------------------------
 # Networks
 # ---------------------------------------------------------------------------------------------
+def _context_stats(keys: Sequence[str], dims: Sequence[int], dataset_meta: Any | None) -> tuple[Tensor, Tensor]:
+    """Mean and std ``[C]`` of the controller-state keys over the training dataset (``dataset_meta.stats``).
+
+    Without ``dataset_meta`` (a policy about to be loaded) they are 0 and 1 until the weights overwrite them.
+    """
+    if dataset_meta is None:
+        return torch.zeros(sum(dims)), torch.ones(sum(dims))
+    stats = getattr(dataset_meta, "stats", None) or {}
+    means, stds = [], []
+    for k, d in zip(keys, dims, strict=True):
+        if k not in stats or "mean" not in stats[k] or "std" not in stats[k]:
+            raise ValueError(
+                f"the training dataset has no mean/std for {k!r} (controller_state_keys); recompute its "
+                "stats (meta/stats.json) or leave the key out"
+            )
+        means.append(torch.as_tensor(np.asarray(stats[k]["mean"], dtype=np.float32).reshape(d)))
+        stds.append(torch.as_tensor(np.asarray(stats[k]["std"], dtype=np.float32).reshape(d)))
+    # A constant dimension (std 0) is left unscaled instead of dividing by zero.
+    std = torch.cat(stds)
+    return torch.cat(means), torch.where(std > 1e-6, std, torch.ones_like(std))
+
+
 def _mlp(in_dim: int, hidden: Sequence[int], out_dim: int, dropout: float) -> nn.Sequential:
     layers: list[nn.Module] = []
     d = in_dim
@@ -448,20 +470,29 @@ class RestructPolicy(PreTrainedPolicy):
         d, a = self.feature_dim, self.action_dim
         self.image_keys = sorted(cfg.image_features) if cfg.use_images and cfg.input_features else []
         self.state_encoder = _mlp(d, cfg.encoder_hidden_dims, cfg.embed_dim, cfg.dropout)
-        img_dim = 0
+        ctx_dim = 0  # the context beyond the skeleton's features (_context): images, controller-state keys
         if self.image_keys:
             channels = {cfg.image_features[k].shape[0] for k in self.image_keys}
             if len(channels) != 1:
                 raise ValueError(f"restruct's CNN needs one channel count for all cameras, got {sorted(channels)}")
             self.image_encoder = SmallCNN(channels.pop(), cfg.image_channels, cfg.image_embed_dim)
-            img_dim = cfg.image_embed_dim * len(self.image_keys)
+            ctx_dim = cfg.image_embed_dim * len(self.image_keys)
+        self.context_keys = self._check_controller_state_keys()
+        if self.context_keys:
+            dims = [int(np.prod(cfg.input_features[k].shape)) for k in self.context_keys]
+            self.context_encoder = _mlp(sum(dims), cfg.encoder_hidden_dims, cfg.embed_dim, cfg.dropout)
+            mean, std = _context_stats(self.context_keys, dims, dataset_meta)
+            # Persistent: the training dataset's stats travel with the weights (a loaded policy has no dataset).
+            self.register_buffer("context_mean", mean)
+            self.register_buffer("context_std", std)
+            ctx_dim += cfg.embed_dim
         if cfg.use_attention_clamp and cfg.attention_keys == "distance":
             # Per-dimension weights of the squared distance, softplus(raw) > 0; init 1 per dimension.
             self.metric_raw = nn.Parameter(torch.full((d,), math.log(math.e - 1.0)))
         elif cfg.use_attention_clamp:
-            self.query = nn.Linear(cfg.embed_dim + img_dim, cfg.attention_dim)
+            self.query = nn.Linear(cfg.embed_dim + ctx_dim, cfg.attention_dim)
             self.key = nn.Linear(d + (a if cfg.attention_keys == "state_action" else 0), cfg.attention_dim)
-        self.residual = _mlp(cfg.embed_dim + img_dim + a, cfg.residual_hidden_dims, a, cfg.dropout)
+        self.residual = _mlp(cfg.embed_dim + ctx_dim + a, cfg.residual_hidden_dims, a, cfg.dropout)
         last = self.residual[-1]
         assert isinstance(last, nn.Linear)
         nn.init.normal_(last.weight, std=cfg.residual_init_scale)
@@ -555,19 +586,54 @@ class RestructPolicy(PreTrainedPolicy):
         x = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
         return (x.to(self.feature_mean.dtype) - self.feature_mean) / self.feature_std
 
-    def _image_embedding(self, batch: dict[str, Tensor]) -> Tensor | None:
-        if not self.image_keys:
+    def _check_controller_state_keys(self) -> list[str]:
+        keys = list(self.config.controller_state_keys)
+        if not keys:
+            return keys
+        inputs = self.config.input_features or {}
+        missing = [k for k in keys if k not in inputs]
+        if missing:
+            raise ValueError(
+                f"controller_state_keys {missing} are not inputs of this policy ({sorted(inputs)}); "
+                "name observation keys of the training dataset"
+            )
+        shared = [k for k in keys if k in self.feature_keys]
+        if shared:
+            raise ValueError(
+                f"controller_state_keys {shared} are already the skeleton's features ({self.feature_keys}), "
+                "which the controller sees anyway; list only other observations"
+            )
+        return keys
+
+    def _context(self, batch: dict[str, Tensor]) -> Tensor | None:
+        """What the controller sees beyond the skeleton's features ``[B, C]``: the image embedding and the
+        embedding of ``controller_state_keys`` (concatenated), or ``None`` when there is neither."""
+        parts = []
+        if self.image_keys:
+            imgs = [batch[k] for k in self.image_keys]
+            n, b = len(imgs), imgs[0].shape[0]
+            emb = self.image_encoder(torch.cat(imgs, dim=0))
+            parts.append(emb.reshape(n, b, -1).transpose(0, 1).reshape(b, -1))
+        if self.context_keys:
+            try:
+                x = torch.cat([batch[k].reshape(batch[k].shape[0], -1) for k in self.context_keys], dim=-1)
+            except KeyError as e:
+                raise KeyError(
+                    f"restruct needs the observation {e.args[0]!r} (its controller_state_keys are "
+                    f"{self.context_keys}); the batch has {sorted(batch)}"
+                ) from None
+            x = (x.to(self.context_mean.dtype) - self.context_mean) / self.context_std
+            parts.append(self.context_encoder(x))
+        if not parts:
             return None
-        imgs = [batch[k] for k in self.image_keys]
-        n, b = len(imgs), imgs[0].shape[0]
-        emb = self.image_encoder(torch.cat(imgs, dim=0))
-        return emb.reshape(n, b, -1).transpose(0, 1).reshape(b, -1)
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
 
     def _controller(
-        self, z: Tensor, img: Tensor | None, edge: Tensor, keep: Tensor | None = None
+        self, z: Tensor, ctx: Tensor | None, edge: Tensor, keep: Tensor | None = None
     ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """``(a, a_raw, a_prt, lo, hi)`` for normalised features ``z`` ``[B, D]`` under active edges ``edge`` ``[B]``.
 
+        ``ctx`` ``[B, C]`` is the context (``_context``: images, controller-state keys) or ``None``;
         ``keep`` ``[B, L]`` restricts each row's list to some of its items (training's list dropout);
         ``lo``/``hi`` ``[B, A]`` are the clamp range, over the kept items.
         """
@@ -576,7 +642,7 @@ class RestructPolicy(PreTrainedPolicy):
         h, h_c = h_both[:b], h_both[b:]
         # The within-cluster offset phi(o_t) - c_t lives in phi's space: the centroid goes through the
         # same state encoder (phi(c_t)), so the offset is zero at the centroid and both terms train phi.
-        phi = h if img is None else torch.cat([h, img], dim=-1)
+        phi = h if ctx is None else torch.cat([h, ctx], dim=-1)
         if self.config.use_attention_clamp:
             acts, mask = self.list_actions[edge], self.list_mask[edge] if keep is None else keep
             logits = self._attention_logits(z, phi, edge, acts)
@@ -584,7 +650,7 @@ class RestructPolicy(PreTrainedPolicy):
             a_prt = torch.einsum("bl,bla->ba", w, acts)
         else:  # ablation "w/o Attention + Clamp": the list's mean action, no clamp
             a_prt = self.list_mean[edge]
-        extra = [h - h_c] + ([] if img is None else [img]) + [a_prt]
+        extra = [h - h_c] + ([] if ctx is None else [ctx]) + [a_prt]
         a_raw = a_prt + self.residual(torch.cat(extra, dim=-1))
         if not self.config.use_attention_clamp:
             return a_raw, a_raw, a_prt, a_raw, a_raw
@@ -674,7 +740,7 @@ class RestructPolicy(PreTrainedPolicy):
         if bool((edge < 0).any()):
             raise IndexError("some frames of the batch are not in the dataset restruct replayed at construction")
         z = self._features(batch)
-        a, a_raw, a_prt, lo, hi = self._controller(z, self._image_embedding(batch), edge, self._list_dropout(edge, idx))
+        a, a_raw, a_prt, lo, hi = self._controller(z, self._context(batch), edge, self._list_dropout(edge, idx))
         target = batch[ACTION].reshape(a.shape).to(a.dtype)
         dist = F.mse_loss if self.config.loss == "mse" else F.l1_loss
         if self.config.use_attention_clamp:
@@ -721,7 +787,7 @@ class RestructPolicy(PreTrainedPolicy):
         """Track each env's PMM state, pick the active edge, and return the clamped action ``[B, A]``."""
         z = self._features(batch)
         edge = self._active_edges(z)
-        return self._controller(z, self._image_embedding(batch), edge)[0]
+        return self._controller(z, self._context(batch), edge)[0]
 
     # -- skeleton swaps and steering --------------------------------------------------------------
     def with_skeleton(self, skeleton: Skeleton, keep_base: bool = True) -> RestructPolicy:

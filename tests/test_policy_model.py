@@ -495,3 +495,111 @@ def test_image_inputs_go_through_the_cnn() -> None:
     p.reset()
     a2 = p.select_action({**obs, "observation.image": torch.rand(2, 3, 24, 24)})
     assert a1.shape == (2, ACTION_DIM) and not torch.equal(a1, a2)
+
+
+ENV_DIM = 2
+
+
+@pytest.fixture(scope="module")
+def flag_dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Skeleton]:
+    """Each representative trajectory twice, with the same states: env flag 0 acts at the top of each
+    edge's list range, flag 1 at its bottom. The skeleton's features cannot tell the copies apart."""
+    sk = make_skeleton()
+    root = tmp_path_factory.mktemp("flag") / "ds"
+    ds = LeRobotDataset.create(
+        "local/flag", fps=10, root=root, use_videos=False,
+        features={
+            "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": None},
+            "observation.environment_state": {"dtype": "float32", "shape": (ENV_DIM,), "names": None},
+            "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
+        },
+    )
+    mean, std = np.asarray(sk.alphabet.mean), np.asarray(sk.alphabet.std)
+    keys = [e.key for e in sk.pmm.edges]
+    for flag in (0.0, 1.0):
+        for tr in sk.trajectories:
+            for t in range(len(tr)):
+                edge = sk.pmm.edges[keys.index((tr.states[t], tr.symbols[t], tr.states[t + 1]))]
+                acts = np.asarray([it.action for it in edge.actions])
+                lo, hi = acts.min(0), acts.max(0)
+                action = hi - 0.1 * (hi - lo) if flag == 0.0 else lo + 0.1 * (hi - lo)
+                ds.add_frame({
+                    "observation.state": (np.asarray(tr.features[t]) * std + mean).astype(np.float32),
+                    "observation.environment_state": np.array([flag, 3.0 - 2.0 * flag], np.float32),
+                    "action": action.astype(np.float32), "task": "flag",
+                })
+            ds.save_episode()
+    ds.finalize()
+    return root, sk
+
+
+def _flag_policy(root: Path, sk: Skeleton, keys: list[str]) -> RestructPolicy:
+    meta = LeRobotDatasetMetadata("local/flag", root=root)
+    cfg = _config(sk, controller_state_keys=keys)
+    cfg.input_features["observation.environment_state"] = PolicyFeature(FeatureType.ENV, (ENV_DIM,))
+    torch.manual_seed(0)
+    return RestructPolicy(cfg, dataset_stats=meta.stats, dataset_meta=meta)
+
+
+def _train_mse(p: RestructPolicy, batch: dict[str, torch.Tensor], steps: int = 300) -> float:
+    p.train()
+    opt = torch.optim.Adam(p.parameters(), lr=3e-3)
+    for _ in range(steps):
+        opt.zero_grad()
+        loss, _ = p.forward(batch)
+        loss.backward()
+        opt.step()
+    p.eval()
+    with torch.no_grad():
+        _, info = p.forward(batch)
+    return info["mse"]
+
+
+def test_controller_state_keys_tell_apart_what_the_skeleton_cannot(flag_dataset: tuple[Path, Skeleton]) -> None:
+    root, sk = flag_dataset
+    ds = LeRobotDataset("local/flag", root=root)
+    batch = torch.utils.data.default_collate([ds[i] for i in range(len(ds))])
+    env = "observation.environment_state"
+    with_ctx, without = _flag_policy(root, sk, [env]), _flag_policy(root, sk, [])
+    assert hasattr(with_ctx, "context_encoder") and not hasattr(without, "context_encoder")
+    # The env state is normalised with the dataset's stats (flag 0/1 half the frames each: mean 0.5, std 0.5).
+    torch.testing.assert_close(with_ctx.context_mean, torch.tensor([0.5, 2.0]))
+    torch.testing.assert_close(with_ctx.context_std, torch.tensor([0.5, 1.0]), atol=1e-3, rtol=0)
+    mse_ctx, mse_without = _train_mse(with_ctx, batch), _train_mse(without, batch)
+    # Without the env state the best action is between the two copies' (a floor); with it, each copy's own.
+    assert mse_ctx < 0.25 * mse_without
+    obs = {k: batch[k][:1] for k in ("observation.state", env)}
+    flag = float(obs[env][0, 0])
+    flipped = {**obs, env: torch.tensor([[1.0 - flag, 1.0 + 2.0 * flag]])}
+    with_ctx.reset()
+    a0 = with_ctx.select_action(obs)
+    with_ctx.reset()
+    a1 = with_ctx.select_action(flipped)
+    assert not torch.equal(a0, a1)
+
+
+def test_controller_state_keys_survive_save_load_and_steering(
+    flag_dataset: tuple[Path, Skeleton], tmp_path: Path
+) -> None:
+    root, sk = flag_dataset
+    p = _flag_policy(root, sk, ["observation.environment_state"]).eval()
+    p.save_pretrained(tmp_path / "ckpt")
+    q = RestructPolicy.from_pretrained(tmp_path / "ckpt")
+    torch.testing.assert_close(q.context_mean, p.context_mean, rtol=0, atol=0)
+    torch.testing.assert_close(q.context_std, p.context_std, rtol=0, atol=0)
+    obs = {**_obs(sk, ["b"]), "observation.environment_state": torch.tensor([[1.0, 1.0]])}
+    torch.testing.assert_close(p.select_action(obs), q.select_action(obs), rtol=0, atol=0)
+    r = q.with_skeleton(sk.copy())
+    torch.testing.assert_close(r.context_std, p.context_std, rtol=0, atol=0)
+    with pytest.raises(KeyError, match="controller_state_keys"):
+        r.select_action(_obs(sk, ["b"]))
+
+
+def test_controller_state_keys_errors(flag_dataset: tuple[Path, Skeleton]) -> None:
+    root, sk = flag_dataset
+    with pytest.raises(ValueError, match="twice"):
+        _config(sk, controller_state_keys=["observation.environment_state"] * 2)
+    with pytest.raises(ValueError, match="not inputs of the dataset"):
+        _config(sk, controller_state_keys=["observation.environment_state"]).validate_features()
+    with pytest.raises(ValueError, match="already the skeleton's features"):
+        _flag_policy(root, sk, ["observation.state"])
