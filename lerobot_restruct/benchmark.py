@@ -215,6 +215,40 @@ SUITES: dict[str, Suite] = {
     ),
 }
 
+def _override(args: Sequence[str], new: Sequence[str]) -> tuple[str, ...]:
+    """``args`` with each ``--flag=value`` of ``new`` replacing the same flag's value (or appended)."""
+    flags = {a.split("=", 1)[0] for a in new}
+    return tuple(a for a in args if a.split("=", 1)[0] not in flags) + tuple(new)
+
+
+def _suite_flags(name: str) -> str:
+    """The ``--suite`` value (and ``--rehearse``) that selects the suite called ``name``."""
+    return name.removesuffix(REHEARSAL) + (" --rehearse" if name.endswith(REHEARSAL) else "")
+
+
+REHEARSAL = "-rehearsal"  # suffix of a rehearsal's suite name
+
+
+def rehearsal(suite: Suite) -> Suite:
+    """``suite`` at the micro suite's sizes: every task, preference, ablation, picture and setting (images,
+    ready configs, the policies' own flags) of ``suite``, but a few demonstrations and steps each.
+
+    It checks in minutes, on a CPU, that every stage of a long run gets through (the full suite before
+    its GPU hours); its numbers mean nothing.
+    """
+    micro = SUITES["micro"]
+    # The micro suite's policy sizes, over the suite's own policy flags (e.g. the full suite's backbone).
+    act = _override(suite.act_args, micro.act_args[len(ACT_SMALL):])
+    diffusion = _override(suite.diffusion_args, micro.diffusion_args[len(DIFFUSION_SMALL):])
+    return replace(
+        suite, name=suite.name + REHEARSAL, episodes=micro.episodes, steps=micro.steps,
+        batch_size=micro.batch_size, eval_episodes=micro.eval_episodes, eval_seeds=micro.eval_seeds,
+        pmm_trajs=micro.pmm_trajs, tube_rollouts=micro.tube_rollouts, latency_calls=micro.latency_calls,
+        eval_batch=micro.eval_batch, restruct_batch_size=None, budgets={},
+        restruct_args=_override(suite.restruct_args, micro.restruct_args), act_args=act, diffusion_args=diffusion,
+    )
+
+
 METHOD_NAMES = {
     "act": "ACT",
     "diffusion": "Diffusion Policy",
@@ -1189,7 +1223,7 @@ class Benchmark:
         _write_json(self.out / "results.json", res)
         md = render_report(res, image_prefix="pictures")
         path = self.out / f"BENCHMARKS_{self.s.name}.md"
-        path.write_text(f"# Suite benchmark (lerobot-restruct benchmark --suite {self.s.name})\n\n{md}")
+        path.write_text(f"# Suite benchmark (lerobot-restruct benchmark --suite {_suite_flags(self.s.name)})\n\n{md}")
         _log(f"  report: {path}")
         prefix = "pictures"
         if self.o.images_dir is not None:
@@ -1203,7 +1237,7 @@ class Benchmark:
                 prefix = str(self.o.images_dir)
             _log(f"  pictures copied to {self.o.images_dir}")
         if self.o.benchmarks_md is not None:
-            section = f"## Suite benchmark (lerobot-restruct benchmark --suite {self.s.name})"
+            section = f"## Suite benchmark (lerobot-restruct benchmark --suite {_suite_flags(self.s.name)})"
             body = render_report(res, image_prefix=prefix)
             replace_section(self.o.benchmarks_md, section, body)
             _log(f"  {self.o.benchmarks_md}: section {section!r} updated")
@@ -1742,6 +1776,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--suite", default="small", choices=sorted(SUITES), help="micro (CI), small (2 CPU cores, <= 60 "
                    "min, the default of BENCHMARKS.md) or full (GPU, images)")
     p.add_argument("--tasks", default=None, help="comma-separated subset of the suite's tasks")
+    p.add_argument("--rehearse", action="store_true", help="run every stage and setting of the suite at the micro "
+                   "suite's sizes (minutes on a CPU), to check that a long run gets through; writes no "
+                   "BENCHMARKS.md section unless --benchmarks_md names a file")
     p.add_argument("--output_dir", required=True, help="where everything is written (reused on a rerun)")
     p.add_argument("--fresh", action="store_true", help="redo every stage instead of reusing finished outputs")
     p.add_argument("--jobs", type=int, default=None, help="trainings run side by side (default: 2 on CPU, 1 on GPU)")
@@ -1768,6 +1805,10 @@ def options_from_args(args: argparse.Namespace, argv: Sequence[str]) -> Options:
     from lerobot_restruct.envs import TASKS
 
     suite = SUITES[args.suite]
+    if args.rehearse:
+        if suite.name == "micro":
+            raise ValueError("--rehearse shrinks a suite to the micro suite's sizes; the micro suite already has them")
+        suite = rehearsal(suite)
     if args.tasks:
         tasks = tuple(t.strip() for t in args.tasks.split(",") if t.strip())
         unknown = [t for t in tasks if t not in TASKS]
@@ -1793,7 +1834,7 @@ def options_from_args(args: argparse.Namespace, argv: Sequence[str]) -> Options:
         if value == "none":
             return None
         if value == "auto":
-            return default if suite.name != "micro" else None
+            return default if suite.name in SUITES and suite.name != "micro" else None
         return Path(value)
 
     images_default = root / "docs" / "images" / "benchmark" / ("" if suite.name == "small" else suite.name)

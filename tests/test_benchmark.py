@@ -165,3 +165,26 @@ def test_small_suite_budgets_and_schedule(tmp_path: Path) -> None:
     order = sorted(jobs, key=bench.estimated_cost, reverse=True)
     rank = {(j.task, j.method): i for i, j in enumerate(order)}
     assert rank[("peg_insert", "restruct")] < rank[("seq_push", "act")] < rank[("stack_cube", "diffusion")]
+
+
+def test_rehearsal_keeps_the_suite_and_shrinks_the_sizes(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    full, micro = SUITES["full"], SUITES["micro"]
+    r = benchmark.rehearsal(full)
+    assert (r.tasks, r.preferences, r.ablation_tasks) == (full.tasks, full.preferences, full.ablation_tasks)
+    assert r.pixels and r.ready_configs
+    assert all(r.episodes_of(t) == micro.episodes and r.steps_of(t) == micro.steps for t in r.tasks)
+    assert (r.eval_episodes, r.eval_seeds) == (micro.eval_episodes, micro.eval_seeds)
+    assert r.tube_rollouts == micro.tube_rollouts
+    # The suite's own policy flags stay (no ImageNet download), the micro sizes replace the default ones once.
+    assert "--policy.pretrained_backbone_weights=null" in r.act_args and "--policy.dim_model=32" in r.act_args
+    assert "--policy.crop_shape=[84,84]" in r.diffusion_args and "--policy.horizon=8" in r.diffusion_args
+    for args in (r.act_args, r.diffusion_args, r.restruct_args):
+        flags = [a.split("=", 1)[0] for a in args]
+        assert len(flags) == len(set(flags)), args
+    assert benchmark._suite_flags(r.name) == "full --rehearse" and benchmark._suite_flags("small") == "small"
+    out = tmp_path / "o"
+    assert main(["--suite", "micro", "--rehearse", f"--output_dir={out}"]) == 2
+    assert "already has them" in capsys.readouterr().err and not out.exists()
+    args = benchmark.build_parser().parse_args(["--suite", "full", "--rehearse", f"--output_dir={out}"])
+    opts = benchmark.options_from_args(args, ["--suite", "full", "--rehearse"])
+    assert opts.suite == r and opts.benchmarks_md is None and opts.images_dir is None
