@@ -41,8 +41,11 @@ class RestructConfig(PreTrainedConfig):
             tracking) nor the attention: like the image embedding, an MLP embedding of them (the keys
             concatenated, normalised with the training dataset's mean/std, kept in the weights) goes
             to the residual MLP. A skeleton over the robot state alone cannot tell a button still up
-            from one pressed; the env state can, so the residual can finish a press that the
-            attention, matching only the arm's state, reads as done. Default none.
+            from one pressed; the env state can. Default none: on skill_chain (suite data, 4,000
+            steps) adding ``observation.environment_state`` took both orders from 5/5 to phi1 1/5 and
+            phi2 5/5 on one training seed, to 1/5 and 2/5 on another (BENCHMARKS.md, "skill_chain over
+            training seeds"): which skills are done tells the residual which
+            skill the demonstration did next, and it follows that instead of the steered list.
 
     Attention (SoftAttn over the active edge's list):
         attention_dim: width of queries and keys. A key is ``W_k [item feature ; item action]``.
