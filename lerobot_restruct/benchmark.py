@@ -1072,7 +1072,7 @@ class Benchmark:
             return None
         series = {}
         r = self.result(task, "restruct__strict__phi1")
-        if r is not None:
+        if r is not None and not r.get("unsteerable"):  # an unsteerable preference has no rollouts
             series["ReStruct (steered)"] = [e["length"] for e in r["records"] if e["success"] and e["satisfied"]]
         base = self.best_baseline(task, "phi1")
         if base is not None:

@@ -188,3 +188,16 @@ def test_rehearsal_keeps_the_suite_and_shrinks_the_sizes(tmp_path: Path, capsys:
     args = benchmark.build_parser().parse_args(["--suite", "full", "--rehearse", f"--output_dir={out}"])
     opts = benchmark.options_from_args(args, ["--suite", "full", "--rehearse"])
     assert opts.suite == r and opts.benchmarks_md is None and opts.images_dir is None
+
+
+def test_episode_length_figure_skips_an_unsteerable_preference(tmp_path: Path) -> None:
+    """A phi1 that steering could not satisfy has no rollouts: the figure shows the baseline alone."""
+    bench = benchmark.Benchmark(benchmark.Options(suite=SUITES["micro"], output_dir=tmp_path))
+    benchmark._write_json(bench.eval_path("stack_cube", "restruct__strict__phi1"), {"unsteerable": True, "reason": "x"})
+    records = [{"length": n, "success": True, "satisfied": True} for n in (40, 42, 45)]
+    for method in ("act", "diffusion"):
+        benchmark._write_json(bench.eval_path("stack_cube", f"{method}__rf__phi1"),
+                              {"sr": 1.0, "srp": 1.0, "records": records})
+    info = bench.episode_length_figure("stack_cube", tmp_path / "len.png")
+    assert info is not None and (tmp_path / "len.png").is_file()
+    assert info == {"ACT (reject filtering)": {"n": 3, "median": 42}}
