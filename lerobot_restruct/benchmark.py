@@ -58,6 +58,7 @@ EPILOG = """examples:
   lerobot-restruct benchmark --suite small --output_dir=outputs/benchmark/small      # 2 CPU cores, <= 60 min
   lerobot-restruct benchmark --suite small --tasks=stack_cube,peg_insert --output_dir=outputs/bench
   lerobot-restruct benchmark --suite full --device=cuda --jobs=4 --output_dir=outputs/benchmark/full
+  lerobot-restruct benchmark --suite full --rehearse --output_dir=/tmp/rehearse   # every stage in minutes, CPU
   lerobot-restruct benchmark --suite micro --output_dir=/tmp/bench --benchmarks_md=none   # smoke test (CI)
   lerobot-restruct benchmark --suite small --output_dir=outputs/benchmark/small --fresh   # start over
 
