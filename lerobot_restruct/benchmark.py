@@ -198,9 +198,9 @@ SUITES: dict[str, Suite] = {
         # Picked from runs on 2 cores (BENCHMARKS.md, "Suite budgets") to fit the suite's hour with ACT and
         # Diffusion at the same steps; every policy of a task gets the same budget.
         budgets={"peg_insert": TaskBudget(episodes=200, steps=2500), "seq_push": TaskBudget(episodes=100, steps=2000),
-                 # skill_chain: 4,000 steps with the config's leave-one-out lists did phi1 on 2 of 4 training
-                 # seeds, phi2 on 3 of 4; 2,000 steps without them phi1 on 0 of 4 ("Suite budgets").
-                 "skill_chain": TaskBudget(episodes=50, steps=4000)},
+                 # skill_chain: with the config's leave-one-out lists and 4,000 steps, 100 demonstrations did
+                 # both orders on every training seed tried, 50 on 2 of 4 ("skill_chain over training seeds").
+                 "skill_chain": TaskBudget(episodes=100, steps=4000)},
     ),
     "full": Suite(
         name="full",
