@@ -199,7 +199,8 @@ SUITES: dict[str, Suite] = {
         # Diffusion at the same steps; every policy of a task gets the same budget.
         budgets={"peg_insert": TaskBudget(episodes=200, steps=2500), "seq_push": TaskBudget(episodes=100, steps=2000),
                  # skill_chain: with the config's leave-one-out lists and 4,000 steps, 100 demonstrations did
-                 # both orders on every training seed tried, 50 on 2 of 4 ("skill_chain over training seeds").
+                 # both orders on 6 of 6 training seeds on the suite's data (7 of 8 runs with another dataset's),
+                 # 50 on 2 of 4 (BENCHMARKS.md, "skill_chain over training seeds").
                  "skill_chain": TaskBudget(episodes=100, steps=4000)},
     ),
     "full": Suite(
