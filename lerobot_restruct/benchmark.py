@@ -223,12 +223,12 @@ def _override(args: Sequence[str], new: Sequence[str]) -> tuple[str, ...]:
     return tuple(a for a in args if a.split("=", 1)[0] not in flags) + tuple(new)
 
 
+REHEARSAL = "-rehearsal"  # suffix of a rehearsal's suite name
+
+
 def _suite_flags(name: str) -> str:
     """The ``--suite`` value (and ``--rehearse``) that selects the suite called ``name``."""
     return name.removesuffix(REHEARSAL) + (" --rehearse" if name.endswith(REHEARSAL) else "")
-
-
-REHEARSAL = "-rehearsal"  # suffix of a rehearsal's suite name
 
 
 def rehearsal(suite: Suite) -> Suite:

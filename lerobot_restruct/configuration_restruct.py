@@ -44,8 +44,8 @@ class RestructConfig(PreTrainedConfig):
             from one pressed; the env state can. Default none: on skill_chain (suite data, 4,000
             steps) adding ``observation.environment_state`` took both orders from 5/5 to phi1 1/5 and
             phi2 5/5 on one training seed, to 1/5 and 2/5 on another (BENCHMARKS.md, "skill_chain over
-            training seeds"): which skills are done tells the residual which
-            skill the demonstration did next, and it follows that instead of the steered list.
+            training seeds"): which skills are done tells the residual which skill the demonstration
+            did next, and it follows that instead of the steered list.
 
     Attention (SoftAttn over the active edge's list):
         attention_dim: width of queries and keys. A key is ``W_k [item feature ; item action]``.
@@ -241,22 +241,23 @@ class RestructConfig(PreTrainedConfig):
 
     def validate_features(self) -> None:
         """Check the input/output features; raise a clear error on what is missing."""
-        if not self.input_features:
-            return
-        if not self.image_features and self.robot_state_feature is None and self.env_state_feature is None:
-            raise ValueError(
-                "restruct needs at least one observation input: 'observation.state', "
-                "'observation.environment_state' or an image; the dataset provides none of them"
-            )
-        missing = [k for k in self.controller_state_keys if k not in self.input_features]
+        inputs = self.input_features or {}
+        missing = [k for k in self.controller_state_keys if k not in inputs]
         if missing:
             raise ValueError(
                 f"controller_state_keys {missing} are not inputs of the dataset (its inputs: "
-                f"{sorted(self.input_features)}); name observation keys the dataset has"
+                f"{sorted(inputs)}); name observation keys the dataset has"
             )
         images = [k for k in self.controller_state_keys if k in self.image_features]
         if images:
             raise ValueError(
                 f"controller_state_keys {images} are images; images reach the controller through its CNN "
                 "(use_images), controller_state_keys takes state vectors"
+            )
+        if not inputs:
+            return
+        if not self.image_features and self.robot_state_feature is None and self.env_state_feature is None:
+            raise ValueError(
+                "restruct needs at least one observation input: 'observation.state', "
+                "'observation.environment_state' or an image; the dataset provides none of them"
             )

@@ -587,16 +587,8 @@ class RestructPolicy(PreTrainedPolicy):
         return (x.to(self.feature_mean.dtype) - self.feature_mean) / self.feature_std
 
     def _check_controller_state_keys(self) -> list[str]:
+        # That they are state inputs of the dataset is checked by config.validate_features().
         keys = list(self.config.controller_state_keys)
-        if not keys:
-            return keys
-        inputs = self.config.input_features or {}
-        missing = [k for k in keys if k not in inputs]
-        if missing:
-            raise ValueError(
-                f"controller_state_keys {missing} are not inputs of this policy ({sorted(inputs)}); "
-                "name observation keys of the training dataset"
-            )
         shared = [k for k in keys if k in self.feature_keys]
         if shared:
             raise ValueError(
