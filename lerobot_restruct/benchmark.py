@@ -265,6 +265,14 @@ def _log(msg: str) -> None:
     print(msg, flush=True)
 
 
+def _log_tail(path: Path, lines: int = 8) -> list[str]:
+    """The last non-empty lines of a run's log, progress bars' carriage returns read as line ends."""
+    if not path.is_file():
+        return []
+    text = path.read_text(errors="replace").replace("\r", "\n")
+    return [line.rstrip() for line in text.splitlines() if line.strip()][-lines:]
+
+
 def _write_json(path: Path, data: Any) -> None:
     """Write JSON atomically (a temp file renamed into place), so a killed run never leaves half a file."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -372,8 +380,11 @@ class TrainJob:
     needs: str | None = None
 
 
-def _train_child(argv: list[str], log_path: str, threads: int) -> None:
-    """Body of a training process: LeRobot's own ``lerobot-train`` entry point with ``argv``."""
+def _train_child(argv: list[str], log_path: str, threads: int, status: Any = None) -> None:
+    """Body of a training process: LeRobot's own ``lerobot-train`` entry point with ``argv``.
+
+    The exit status is also sent on ``status`` (a ``Connection``), see ``Trainer.run_one`` for why.
+    """
     fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     os.dup2(fd, 1)
     os.dup2(fd, 2)
@@ -396,6 +407,9 @@ def _train_child(argv: list[str], log_path: str, threads: int) -> None:
         code = 1
     sys.stdout.flush()
     sys.stderr.flush()
+    if status is not None:
+        status.send(code)
+        status.close()
     os._exit(code)
 
 
@@ -441,10 +455,19 @@ class Trainer:
                 rc = subprocess.run([_tool("lerobot-train"), *argv], stdout=log, stderr=subprocess.STDOUT,
                                     env=env, check=False).returncode
         else:
-            proc = self._context().Process(target=_train_child, args=(argv, str(log_path), self.threads))
+            # The child sends its own exit status: with runs started from several threads,
+            # ``Process.exitcode`` can read 255 for a run that exited 0 (``Process.start`` polls every
+            # other live process, so two threads read one forkserver status pipe and the loser gets EOF).
+            # ``exitcode`` is used only when the child died before it could report (e.g. killed: -9).
+            ctx = self._context()
+            status_r, status_w = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_train_child, args=(argv, str(log_path), self.threads, status_w))
             proc.start()
+            status_w.close()
             proc.join()
-            rc = int(proc.exitcode if proc.exitcode is not None else 1)
+            reported = status_r.recv() if status_r.poll() else None
+            status_r.close()
+            rc = int(reported if reported is not None else proc.exitcode if proc.exitcode is not None else 1)
         return rc, time.perf_counter() - t0
 
     def run_all(self, items: list[tuple[Any, list[str], Path]], done: Callable[[Any, int, float], None]) -> None:
@@ -730,6 +753,8 @@ class Benchmark:
                 _log(f"  train {job.task}/{job.method}: {status} in {wall:.0f} s")
                 if rc != 0:
                     self.failures.append(f"train {job.task}/{job.method}: exit {rc}")
+                    for line in _log_tail(self.run_dir(job.task, job.method).parent / f"{job.method}.log"):
+                        _log(f"    | {line}")
 
             self.trainer.run_all(items, done)
 

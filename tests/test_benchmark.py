@@ -201,3 +201,24 @@ def test_episode_length_figure_skips_an_unsteerable_preference(tmp_path: Path) -
     info = bench.episode_length_figure("stack_cube", tmp_path / "len.png")
     assert info is not None and (tmp_path / "len.png").is_file()
     assert info == {"ACT (reject filtering)": {"n": 3, "median": 42}}
+
+
+def test_parallel_runs_report_each_child_exit_status(tmp_path: Path) -> None:
+    # Runs started from several threads once read 255 for children that exited normally (two threads
+    # polled one forkserver status pipe). A bad flag makes each run exit at once with draccus' status 2;
+    # every one of them must come back as 2, never as 255.
+    trainer = benchmark.Trainer("fork", jobs=4, threads=1)
+    items = [(i, ["--no_such_flag=1"], tmp_path / f"{i}.log") for i in range(24)]
+    seen: dict[int, int] = {}
+    trainer.run_all(items, lambda key, rc, wall: seen.__setitem__(key, rc))
+    assert sorted(seen) == list(range(24))
+    assert set(seen.values()) == {2}, seen
+    assert "no_such_flag" in (tmp_path / "0.log").read_text()
+
+
+def test_log_tail_reads_progress_bars_as_lines(tmp_path: Path) -> None:
+    log = tmp_path / "run.log"
+    log.write_text("start\nTraining: 1/2\rTraining: 2/2\r\n\nTraceback (most recent call last):\nValueError: bad\n")
+    tail = benchmark._log_tail(log, lines=3)
+    assert tail == ["Training: 2/2", "Traceback (most recent call last):", "ValueError: bad"]
+    assert benchmark._log_tail(tmp_path / "missing.log") == []
