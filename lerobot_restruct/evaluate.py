@@ -160,9 +160,14 @@ def rollout(
     envs = [make_env(task_name, pixels=pixels) for _ in range(min(batch_size, len(jobs)))]
     records: list[EpisodeRecord] = []
     bar = tqdm(total=len(jobs), desc=f"eval {task_name}", disable=not progress, leave=False)
+    # A stochastic policy (Diffusion Policy's noise) draws from torch's global RNG: each chunk seeds it
+    # from its first episode, so that an evaluation repeats exactly; the caller's RNG state is put back.
+    cpu_rng = torch.random.get_rng_state()
+    cuda_rng = torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None
     try:
         for start in range(0, len(jobs), len(envs)):
             chunk = jobs[start : start + len(envs)]
+            torch.manual_seed(chunk[0][0] * 100_003 + chunk[0][1])
             obs = [envs[j].reset(seed=seed * 100_003 + ep)[0] for j, (seed, ep) in enumerate(chunk)]
             infos: list[dict] = [{} for _ in chunk]
             traces: list[list[frozenset[str]]] = [[] for _ in chunk]
@@ -210,6 +215,9 @@ def rollout(
         bar.close()
         for env in envs:
             env.close()
+        torch.random.set_rng_state(cpu_rng)
+        if cuda_rng is not None:
+            torch.cuda.set_rng_state_all(cuda_rng)
     return records
 
 

@@ -43,3 +43,30 @@ def test_on_step_sees_every_step_of_every_episode() -> None:
     # different seeds and episodes start from different scenes (the puck's start differs)
     assert len({tuple(np.round(s[0][:2], 4)) for s in seen.values()}) == 6
     assert policy.resets == 3  # one reset per chunk of batch_size envs
+
+
+class _Noisy(_Hold):
+    """A policy that acts at random from torch's global RNG, as Diffusion Policy's sampling does."""
+
+    def select_action(self, batch: dict) -> torch.Tensor:
+        return torch.rand(batch["observation.state"].shape[0], self.action_dim) * 2 - 1
+
+
+def test_a_stochastic_policy_repeats_its_evaluation_and_leaves_the_rng_alone() -> None:
+    def arm_path() -> dict[int, np.ndarray]:
+        seen: dict[int, list[np.ndarray]] = defaultdict(list)
+        rollout(_Noisy(action_dim=4), lambda b: b, lambda a: a, "seq_push", seeds=[0, 1], episodes_per_seed=1,
+                batch_size=1, progress=False, on_step=lambda i, obs: seen[i].append(obs["agent_pos"]))
+        return {i: np.stack(v) for i, v in seen.items()}
+
+    runs = []
+    for _ in range(2):
+        torch.manual_seed(123)
+        before = torch.rand(1)
+        torch.manual_seed(123)
+        runs.append(arm_path())
+        assert torch.equal(torch.rand(1), before)  # the caller's RNG stream goes on where it was
+    assert sorted(runs[0]) == [0, 1]
+    for i in runs[0]:
+        np.testing.assert_array_equal(runs[0][i], runs[1][i])
+    assert not np.allclose(runs[0][0][-1], runs[0][1][-1])  # random actions: the two episodes differ
