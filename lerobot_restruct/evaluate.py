@@ -320,7 +320,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", required=True, help="task name, e.g. stack_cube")
     p.add_argument("--preference", default=None, help="a named preference (phi1), or an LTLf formula over labels")
     p.add_argument("--episodes", type=int, default=50, help="episodes per seed (default 50)")
-    p.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default 0,1,2)")
+    p.add_argument("--seeds", default="0,1,2",
+                   help="comma-separated seeds (default 0,1,2); they fix the scenes and the policy's sampling noise")
     p.add_argument("--batch_size", type=int, default=8, help="environments run side by side")
     p.add_argument("--device", default="cpu")
     p.add_argument("--output", default=None, help="write the result as JSON here")
