@@ -22,21 +22,9 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
+from lerobot_restruct.benchmark import _cell, _override, _read_json, _tool
 from lerobot_restruct.evaluate import evaluate
-
-SWAPPED = ("--steps=", "--save_freq=", "--output_dir=")
-
-
-def retrain_argv(argv: list[str], steps: int, output_dir: Path) -> list[str]:
-    """The suite's ``lerobot-train`` argv (without the program) with only the step count and output changed."""
-    out = [a for a in argv if not a.startswith(SWAPPED)]
-    return [*out, f"--steps={steps}", f"--save_freq={steps}", f"--output_dir={output_dir}"]
-
-
-def cell(res: dict[str, Any] | None, key: str) -> str:
-    return "—" if res is None else f"{100 * res[key]:.1f}"
 
 
 def main() -> None:
@@ -55,7 +43,7 @@ def main() -> None:
     if not record_path.is_file():
         sys.exit(f"no training record {record_path}: pass the output_dir of a suite run that trained "
                  f"{args.method} on {args.task}")
-    record = json.loads(record_path.read_text())
+    record = _read_json(record_path)
     if record.get("rc") != 0 or record.get("episodes"):
         sys.exit(f"{record_path} is not a finished base training run (rc {record.get("rc")}, "
                  f"episodes {record.get('episodes')}): the suite did not train it")
@@ -63,26 +51,27 @@ def main() -> None:
     if run.exists():
         shutil.rmtree(run)  # lerobot-train refuses an existing output_dir
     args.out.mkdir(parents=True, exist_ok=True)
-    argv = retrain_argv(record["argv"][1:], args.steps, run)
+    argv = list(_override(record["argv"][1:], [f"--steps={args.steps}", f"--save_freq={args.steps}",
+                                                f"--output_dir={run}"]))
     (args.out / "command.txt").write_text("lerobot-train " + " ".join(argv) + "\n")
     print(f"training {args.method} on {args.task} for {args.steps} steps (suite: {record['steps']}); "
           f"log {args.out / 'train.log'}", flush=True)
     t0 = time.perf_counter()
     with open(args.out / "train.log", "w") as log:
-        rc = subprocess.run([shutil.which("lerobot-train") or "lerobot-train", *argv], stdout=log,
+        rc = subprocess.run([_tool("lerobot-train"), *argv], stdout=log,
                             stderr=subprocess.STDOUT, env=dict(os.environ, HF_HUB_OFFLINE="1"), check=False).returncode
     train_s = time.perf_counter() - t0
     if rc != 0:
         sys.exit(f"lerobot-train exited {rc}; see {args.out / 'train.log'}")
 
     seeds = [int(s) for s in args.seeds.split(",")]
-    prefs = sorted(p.name.split("__rf__")[1][: -len(".json")]
+    prefs = sorted(p.stem.split("__rf__")[1]
                    for p in (args.suite_out / "eval" / args.task).glob(f"{args.method}__rf__*.json"))
     ckpt = str(run / "checkpoints" / "last" / "pretrained_model")
 
     def suite_cell(name: str, key: str) -> str:
         path = args.suite_out / "eval" / args.task / f"{name}.json"
-        return cell(json.loads(path.read_text()) if path.is_file() else None, key)
+        return _cell(_read_json(path) if path.is_file() else None, key, missing="—")
 
     rows = []
     for pref in [None, *prefs]:

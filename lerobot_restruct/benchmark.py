@@ -49,6 +49,7 @@ import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
+from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
@@ -380,10 +381,10 @@ class TrainJob:
     needs: str | None = None
 
 
-def _train_child(argv: list[str], log_path: str, threads: int, status: Any = None) -> None:
+def _train_child(argv: list[str], log_path: str, threads: int, status: Connection) -> None:
     """Body of a training process: LeRobot's own ``lerobot-train`` entry point with ``argv``.
 
-    The exit status is also sent on ``status`` (a ``Connection``), see ``Trainer.run_one`` for why.
+    The exit status is also sent on ``status``; see ``Trainer.run_one`` for why.
     """
     fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     os.dup2(fd, 1)
@@ -407,9 +408,8 @@ def _train_child(argv: list[str], log_path: str, threads: int, status: Any = Non
         code = 1
     sys.stdout.flush()
     sys.stderr.flush()
-    if status is not None:
-        status.send(code)
-        status.close()
+    status.send(code)
+    status.close()
     os._exit(code)
 
 
@@ -543,6 +543,10 @@ class Benchmark:
     def run_dir(self, task: str, method: str) -> Path:
         """The lerobot-train output folder of ``method`` on ``task``."""
         return self.out / "train" / task / method
+
+    def train_log(self, task: str, method: str) -> Path:
+        """The lerobot-train log of ``method`` on ``task`` (beside its output folder)."""
+        return self.out / "train" / task / f"{method}.log"
 
     def ckpt(self, task: str, method: str) -> Path:
         """The last checkpoint's ``pretrained_model`` folder of ``method`` on ``task``."""
@@ -738,7 +742,7 @@ class Benchmark:
                 if run.exists():
                     shutil.rmtree(run)  # lerobot-train refuses an existing output_dir
                 run.parent.mkdir(parents=True, exist_ok=True)
-                items.append((job, self.train_argv(job), run.parent / f"{job.method}.log"))
+                items.append((job, self.train_argv(job), self.train_log(job.task, job.method)))
             skipped = len(wave) - len(items)
             if skipped:
                 _log(f"  train: {skipped} run(s) reused or not run")
@@ -749,11 +753,11 @@ class Benchmark:
                        "batch_size": self.batch_size(job.policy_type), "episodes": job.episodes,
                        "argv": ["lerobot-train", *self.train_argv(job)], "launcher": self.o.launcher}
                 _write_json(self.train_record(job.task, job.method), rec)
-                status = "ok" if rc == 0 else f"FAILED (exit {rc}), see {self.run_dir(job.task, job.method)}.log"
+                status = "ok" if rc == 0 else f"FAILED (exit {rc}), see {self.train_log(job.task, job.method)}"
                 _log(f"  train {job.task}/{job.method}: {status} in {wall:.0f} s")
                 if rc != 0:
                     self.failures.append(f"train {job.task}/{job.method}: exit {rc}")
-                    for line in _log_tail(self.run_dir(job.task, job.method).parent / f"{job.method}.log"):
+                    for line in _log_tail(self.train_log(job.task, job.method)):
                         _log(f"    | {line}")
 
             self.trainer.run_all(items, done)

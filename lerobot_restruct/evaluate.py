@@ -13,6 +13,7 @@ class and its processors are loaded by LeRobot's own factory.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import statistics
 import sys
@@ -160,15 +161,19 @@ def rollout(
     envs = [make_env(task_name, pixels=pixels) for _ in range(min(batch_size, len(jobs)))]
     records: list[EpisodeRecord] = []
     bar = tqdm(total=len(jobs), desc=f"eval {task_name}", disable=not progress, leave=False)
-    # A stochastic policy (Diffusion Policy's noise) draws from torch's global RNG: each chunk seeds it
-    # from its first episode, so that an evaluation repeats exactly; the caller's RNG state is put back.
-    cpu_rng = torch.random.get_rng_state()
-    cuda_rng = torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None
-    try:
+    with contextlib.ExitStack() as cleanup:
+        cleanup.callback(bar.close)
+        for env in envs:
+            cleanup.callback(env.close)
+        # A stochastic policy (Diffusion Policy's noise) draws from torch's global RNG: each chunk seeds
+        # it from its first episode, so that an evaluation repeats exactly, in a fork that gives the
+        # caller's RNG state back.
+        cleanup.enter_context(torch.random.fork_rng(devices=range(torch.cuda.device_count())))
         for start in range(0, len(jobs), len(envs)):
             chunk = jobs[start : start + len(envs)]
-            torch.manual_seed(chunk[0][0] * 100_003 + chunk[0][1])
-            obs = [envs[j].reset(seed=seed * 100_003 + ep)[0] for j, (seed, ep) in enumerate(chunk)]
+            scene_seeds = [seed * 100_003 + ep for seed, ep in chunk]
+            torch.manual_seed(scene_seeds[0])
+            obs = [env.reset(seed=s)[0] for env, s in zip(envs, scene_seeds, strict=False)]
             infos: list[dict] = [{} for _ in chunk]
             traces: list[list[frozenset[str]]] = [[] for _ in chunk]
             success = [False] * len(chunk)
@@ -211,13 +216,6 @@ def rollout(
                     k = skill_chain_progress(order, traces[j])
                 records.append(EpisodeRecord(seed, ep, success[j], ok, length[j], k))
             bar.update(len(chunk))
-    finally:
-        bar.close()
-        for env in envs:
-            env.close()
-        torch.random.set_rng_state(cpu_rng)
-        if cuda_rng is not None:
-            torch.cuda.set_rng_state_all(cuda_rng)
     return records
 
 
