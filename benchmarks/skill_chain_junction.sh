@@ -8,7 +8,7 @@
 set -u
 GEN=$1; SEED=$2; W=${WORK_DIR:-/tmp/skill_chain_junction}; D=$W/g${GEN}_t${SEED}; mkdir -p $D; cd "$(dirname "$0")/.."
 export HF_HUB_OFFLINE=1 MUJOCO_GL=egl OMP_NUM_THREADS=1
-B=$PWD/.venv/bin
+B=${VENV:-$PWD/.venv}/bin  # VENV: run a snapshot of the code (PYTHONPATH) with this checkout's venv
 DATA=$W/data_g$GEN
 if [ ! -f $DATA/meta/info.json ]; then
   nice -n 5 $B/lerobot-restruct generate --task skill_chain --episodes 100 --root $DATA --seed $GEN > $W/gen_g$GEN.log 2>&1 || exit 1
