@@ -29,26 +29,9 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
-from lerobot_restruct.logic.ast import (
-    Always,
-    And,
-    Atom,
-    Bottom,
-    Eventually,
-    Formula,
-    Iff,
-    Implies,
-    Next,
-    Not,
-    Or,
-    Release,
-    Top,
-    Until,
-    WeakNext,
-    WeakUntil,
-)
-from lerobot_restruct.logic.compile import _expand, _prepare
+from lerobot_restruct.logic import ast as A
 from lerobot_restruct.logic.dfa import DFA
+from lerobot_restruct.logic.letter_classes import expand, prepare
 from lerobot_restruct.logic.semantics import empty_trace_value
 
 _LOCK = threading.Lock()
@@ -70,24 +53,24 @@ def mona_available() -> bool:
     return True
 
 
-def to_ltlf2dfa_syntax(f: Formula, names: dict[str, str]) -> str:
+def to_ltlf2dfa_syntax(f: A.Formula, names: dict[str, str]) -> str:
     """``f`` in ltlf2dfa's syntax (lowercase atoms via ``names``; ``W`` expanded, ltlf2dfa lacks it)."""
 
-    def s(g: Formula) -> str:
-        if isinstance(g, Atom):
+    def s(g: A.Formula) -> str:
+        if isinstance(g, A.Atom):
             return names[g.name]
-        if isinstance(g, Top):
+        if isinstance(g, A.Top):
             return "true"
-        if isinstance(g, Bottom):
+        if isinstance(g, A.Bottom):
             return "false"
-        if isinstance(g, WeakUntil):  # l W r == (l U r) | G l
+        if isinstance(g, A.WeakUntil):  # l W r == (l U r) | G l
             left, right = s(g.left), s(g.right)
             return f"((({left}) U ({right})) | (G({left})))"
-        ops1 = {Not: "!", Next: "X", WeakNext: "WX", Eventually: "F", Always: "G"}
+        ops1 = {A.Not: "!", A.Next: "X", A.WeakNext: "WX", A.Eventually: "F", A.Always: "G"}
         for cls, op in ops1.items():
             if isinstance(g, cls):
                 return f"{op}({s(g.operand)})"
-        ops2 = {And: "&", Or: "|", Implies: "->", Iff: "<->", Until: "U", Release: "R"}
+        ops2 = {A.And: "&", A.Or: "|", A.Implies: "->", A.Iff: "<->", A.Until: "U", A.Release: "R"}
         for cls, op in ops2.items():
             if isinstance(g, cls):
                 return f"(({s(g.left)}) {op} ({s(g.right)}))"
@@ -106,7 +89,7 @@ def _ltlf2dfa_parser() -> Any:  # ltlf2dfa's LTLfParser; cached because building
 _STATE_LINE = re.compile(r"^State (\d+): ([01X]*) -> state (\d+)$")
 
 
-def compile_dfa_mona(formula: Formula | str, alphabet: Sequence[str]) -> DFA:
+def compile_dfa_mona(formula: A.Formula | str, alphabet: Sequence[str]) -> DFA:
     """The complete minimal DFA of ``formula`` over the one-hot ``alphabet``, built by MONA.
 
     Raises:
@@ -114,7 +97,7 @@ def compile_dfa_mona(formula: Formula | str, alphabet: Sequence[str]) -> DFA:
         RuntimeError: MONA failed or timed out (the message includes its output).
         UnknownPropositionError, LTLfParseError: as :func:`.compile.compile_dfa`.
     """
-    f, letters, used = _prepare(formula, alphabet)
+    f, letters, used = prepare(formula, alphabet)
     if not mona_available():
         raise MonaUnavailableError(
             "the MONA oracle needs the `mona` binary on PATH (apt-get install mona) and "
@@ -173,7 +156,7 @@ def compile_dfa_mona(formula: Formula | str, alphabet: Sequence[str]) -> DFA:
     while k < len(order):
         rows.append([state_id(succ(order[k], c)) for c in range(n_classes)])
         k += 1
-    return _expand(letters, used, rows, accepting, f)
+    return expand(letters, used, rows, accepting, f)
 
 
 def _run_mona(program: str) -> str:

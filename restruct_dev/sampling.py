@@ -5,28 +5,10 @@ from __future__ import annotations
 import random
 from collections.abc import Sequence
 
-from lerobot_restruct.logic.ast import (
-    FALSE,
-    TRUE,
-    Always,
-    And,
-    Atom,
-    Eventually,
-    Formula,
-    Iff,
-    Implies,
-    Next,
-    Not,
-    Or,
-    Release,
-    Until,
-    WeakNext,
-    WeakUntil,
-    size,
-)
+from lerobot_restruct.logic import ast as A
 
-UNARY_OPERATORS = (Not, Next, WeakNext, Eventually, Always)
-BINARY_OPERATORS = (And, Or, Implies, Iff, Until, Release, WeakUntil)
+UNARY_OPERATORS = (A.Not, A.Next, A.WeakNext, A.Eventually, A.Always)
+BINARY_OPERATORS = (A.And, A.Or, A.Implies, A.Iff, A.Until, A.Release, A.WeakUntil)
 
 
 def random_formula(
@@ -36,7 +18,7 @@ def random_formula(
     max_size: int | None = None,
     leaf_probability: float = 0.25,
     constant_probability: float = 0.05,
-) -> Formula:
+) -> A.Formula:
     """A random formula over ``propositions`` using every operator, at most ``max_depth`` deep.
 
     With ``max_size``, formulas with more operators are rejected and redrawn, so the
@@ -47,11 +29,11 @@ def random_formula(
     if max_depth < 0:
         raise ValueError(f"max_depth must be >= 0, got {max_depth}")
 
-    def gen(d: int) -> Formula:
+    def gen(d: int) -> A.Formula:
         if d == 0 or rng.random() < leaf_probability:
             if rng.random() < constant_probability:
-                return rng.choice((TRUE, FALSE))
-            return Atom(rng.choice(propositions))
+                return rng.choice((A.TRUE, A.FALSE))
+            return A.Atom(rng.choice(propositions))
         k = rng.randrange(len(UNARY_OPERATORS) + len(BINARY_OPERATORS))
         if k < len(UNARY_OPERATORS):
             return UNARY_OPERATORS[k](gen(d - 1))
@@ -59,7 +41,7 @@ def random_formula(
 
     while True:
         f = gen(max_depth)
-        if max_size is None or size(f) <= max_size:
+        if max_size is None or A.size(f) <= max_size:
             return f
 
 

@@ -27,11 +27,13 @@ from .ast import (
     size,
     to_string,
 )
-from .compile import DFATooLargeError, compile_dfa, spot_available, to_spot_syntax
+from .compile import compile_dfa
 from .dfa import DFA, DFAError
 from .errors import LTLfParseError, UnknownPropositionError
+from .letter_classes import DFATooLargeError
 from .parser import looks_like_vlm, parse
 from .semantics import empty_trace_value, evaluate
+from .spot_backend import spot_available, to_spot_syntax
 
 __all__ = [
     "DFA",

@@ -173,15 +173,13 @@ class WeakUntil(Binary):
 TRUE = Top()
 FALSE = Bottom()
 
-# Surface forms per syntax: (standard, vlm).
-_UNARY_OPS: dict[type, tuple[str, str]] = {
+# Each operator's surface form per syntax: (standard, vlm).
+_OPERATOR_FORMS: dict[type, tuple[str, str]] = {
     Not: ("!", "not"),
     Next: ("X", "X"),
     WeakNext: ("WX", "WX"),
     Eventually: ("F", "F"),
     Always: ("G", "G"),
-}
-_BINARY_OPS: dict[type, tuple[str, str]] = {
     And: ("&", "and"),
     Or: ("|", "or"),
     Implies: ("->", "to"),
@@ -205,8 +203,6 @@ def subformulas(f: Formula) -> list[Formula]:
         stack.append((node, True))
         stack.extend((child, False) for child in reversed(node.children()))
     return out
-
-
 
 
 def substitute_atoms(f: Formula, mapping: dict[str, Formula]) -> Formula:
@@ -275,7 +271,7 @@ def to_string(f: Formula, syntax: Syntax = "standard") -> str:
         elif isinstance(n, Bottom):
             text[key] = "false"
         elif isinstance(n, Unary):
-            op = _UNARY_OPS[type(n)][vlm]
+            op = _OPERATOR_FORMS[type(n)][vlm]
             sub, sub_simple = text[id(n.operand)], simple[id(n.operand)]
             if vlm:
                 text[key] = f"{op}_{sub}" if sub_simple else f"{op}({sub})"
@@ -285,7 +281,7 @@ def to_string(f: Formula, syntax: Syntax = "standard") -> str:
                 text[key] = f"{op}({sub})"
             simple[key] = False
         elif isinstance(n, Binary):
-            op = _BINARY_OPS[type(n)][vlm]
+            op = _OPERATOR_FORMS[type(n)][vlm]
             parts = []
             for child in (n.left, n.right):
                 s = text[id(child)]

@@ -17,7 +17,10 @@ after ``DFA.minimize``'s canonical numbering, equal objects):
   the full alphabet.
 * ``spot``: Spot 2.13 (``spot.from_ltlf`` + ``translate`` to a Büchi automaton), then
   a subset construction over the one-hot letters read off its BDD edge guards,
-  with the end-of-trace acceptance computed from the automaton's '!alive' lassos.
+  with the end-of-trace acceptance computed from the automaton's '!alive' lassos
+  (:mod:`.spot_backend`).
+
+Both build over letter classes and expand to the full alphabet with :mod:`.letter_classes`.
 
 Both follow the empty-trace convention of :mod:`.semantics`: the initial state
 accepts iff ``empty_trace_value(f)`` (Spot never accepts the empty trace, so
@@ -29,101 +32,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Literal
 
-from .ast import (
-    Always,
-    And,
-    Atom,
-    Bottom,
-    Eventually,
-    Formula,
-    Iff,
-    Implies,
-    Next,
-    Not,
-    Or,
-    Release,
-    Top,
-    Until,
-    WeakNext,
-    WeakUntil,
-    atoms,
-    to_string,
-)
+from . import ast as A
 from .dfa import DFA
-from .errors import UnknownPropositionError
-from .parser import parse
-from .semantics import empty_trace_value
+from .letter_classes import explore, prepare
+from .spot_backend import compile_spot, spot_available
 
 Backend = Literal["auto", "spot", "builtin"]
-
-
-class DFATooLargeError(ValueError):
-    """The formula's DFA has more states than the caller allowed (``max_states``)."""
-
-    def __init__(self, formula: Formula, max_states: int) -> None:
-        self.max_states = max_states
-        super().__init__(
-            f"the DFA of {_display(formula)} has more than {max_states} states; simplify the preference "
-            "(fewer independent F/U obligations or nested X), or raise max_states"
-        )
-
-
-def _check_alphabet(alphabet: Sequence[str]) -> tuple[str, ...]:
-    if isinstance(alphabet, str) or not isinstance(alphabet, Sequence):
-        raise TypeError(
-            f"alphabet must be a sequence of proposition names (e.g. ['c0', 'c1']), got {type(alphabet).__name__}"
-        )
-    letters = tuple(alphabet)
-    if not letters:
-        raise ValueError("alphabet is empty; a one-hot DFA needs at least one letter (one per cluster)")
-    bad = [a for a in letters if not isinstance(a, str)]
-    if bad:
-        raise TypeError(f"alphabet letters must be str, got {bad[:5]!r}")
-    if len(set(letters)) != len(letters):
-        dup = sorted({a for a in letters if letters.count(a) > 1})
-        raise ValueError(f"alphabet has duplicate letters {dup}; each cluster must appear once")
-    return letters
-
-
-def _prepare(formula: Formula | str, alphabet: Sequence[str]) -> tuple[Formula, tuple[str, ...], list[str]]:
-    letters = _check_alphabet(alphabet)
-    f = parse(formula, alphabet=letters) if isinstance(formula, str) else formula
-    if not isinstance(f, Formula):
-        raise TypeError(f"formula must be a Formula or a str, got {type(formula).__name__}")
-    names = atoms(f)
-    unknown = names - set(letters)
-    if unknown:
-        raise UnknownPropositionError(unknown, letters)
-    # The formula's atoms in alphabet order, so class numbering is deterministic.
-    used = [a for a in letters if a in names]
-    return f, letters, used
-
-
-def _display(f: Formula) -> str:
-    try:
-        return to_string(f)
-    except ValueError:  # a programmatic atom named like a keyword; repr still identifies it
-        return repr(f)
-
-
-def _expand(
-    letters: tuple[str, ...],
-    used: list[str],
-    class_rows: list[list[int]],
-    accepting: set[int],
-    formula: Formula,
-) -> DFA:
-    """Expand a DFA over letter classes (used atoms, then 'none') to the full alphabet; minimise."""
-    index = {a: i for i, a in enumerate(used)}
-    none = len(used)
-    column = [index.get(a, none) for a in letters]
-    transitions = tuple(tuple(row[c] for c in column) for row in class_rows)
-    return DFA(letters, transitions, frozenset(accepting), 0, _display(formula)).minimize()
-
-
-def _class_count(letters: tuple[str, ...], used: list[str]) -> int:
-    """Letter classes: one per used atom, plus 'none of them' when some letter is not an atom."""
-    return len(used) + (1 if len(used) < len(letters) else 0)
 
 
 # ---------------------------------------------------------------------------
@@ -152,22 +66,20 @@ class _NNF:
     # evaluated there (obligations are checked only once the next letter is read), so
     # e.g. F true = true even though F true fails on the empty trace.
     def and_(self, a: int, b: int) -> int:
-        if a == _FALSE or b == _FALSE:
-            return _FALSE
-        if a == _TRUE or a == b:
-            return b
-        if b == _TRUE:
-            return a
-        return self.mk(("&", min(a, b), max(a, b)))
+        return self._junction("&", _FALSE, _TRUE, a, b)
 
     def or_(self, a: int, b: int) -> int:
-        if a == _TRUE or b == _TRUE:
-            return _TRUE
-        if a == _FALSE or a == b:
+        return self._junction("|", _TRUE, _FALSE, a, b)
+
+    def _junction(self, kind: str, absorbing: int, unit: int, a: int, b: int) -> int:
+        """``a & b`` (absorbing false, unit true) or ``a | b`` (absorbing true, unit false), simplified."""
+        if a == absorbing or b == absorbing:
+            return absorbing
+        if a == unit or a == b:
             return b
-        if b == _FALSE:
+        if b == unit:
             return a
-        return self.mk(("|", min(a, b), max(a, b)))
+        return self.mk((kind, min(a, b), max(a, b)))
 
     def unary(self, kind: str, c: int) -> int:
         if c in (_TRUE, _FALSE):
@@ -186,53 +98,53 @@ class _NNF:
             return b
         return self.mk((kind, a, b))
 
-    def build(self, f: Formula, neg: bool) -> int:
+    def build(self, f: A.Formula, neg: bool) -> int:
         """The NNF of ``f`` (of ``!f`` when ``neg``)."""
         # Memo by object identity: hashing a frozen-dataclass tree is recursive and slow,
         # and the nodes stay alive for the whole call because ``f`` holds them.
         self._memo: dict[tuple[int, bool], int] = {}
         return self._build(f, neg)
 
-    def _build(self, f: Formula, neg: bool) -> int:
+    def _build(self, f: A.Formula, neg: bool) -> int:
         key = (id(f), neg)
         r = self._memo.get(key)
         if r is None:
             r = self._memo[key] = self._build_node(f, neg)
         return r
 
-    def _build_node(self, f: Formula, neg: bool) -> int:
+    def _build_node(self, f: A.Formula, neg: bool) -> int:
         b = self._build
-        if isinstance(f, Atom):
+        if isinstance(f, A.Atom):
             return self.mk(("n" if neg else "a", self.atom_index[f.name]))
-        if isinstance(f, Top):
+        if isinstance(f, A.Top):
             return _FALSE if neg else _TRUE
-        if isinstance(f, Bottom):
+        if isinstance(f, A.Bottom):
             return _TRUE if neg else _FALSE
-        if isinstance(f, Not):
+        if isinstance(f, A.Not):
             return b(f.operand, not neg)
-        if isinstance(f, And | Or):
-            conj = isinstance(f, And) != neg
+        if isinstance(f, A.And | A.Or):
+            conj = isinstance(f, A.And) != neg
             op = self.and_ if conj else self.or_
             return op(b(f.left, neg), b(f.right, neg))
-        if isinstance(f, Implies):  # l -> r == !l | r
+        if isinstance(f, A.Implies):  # l -> r == !l | r
             if neg:
                 return self.and_(b(f.left, False), b(f.right, True))
             return self.or_(b(f.left, True), b(f.right, False))
-        if isinstance(f, Iff):
+        if isinstance(f, A.Iff):
             pl, nl, pr, nr = b(f.left, False), b(f.left, True), b(f.right, False), b(f.right, True)
             if neg:
                 return self.or_(self.and_(pl, nr), self.and_(nl, pr))
             return self.and_(self.or_(nl, pr), self.or_(pl, nr))
-        if isinstance(f, Next | WeakNext):
-            strong = isinstance(f, Next) != neg
+        if isinstance(f, A.Next | A.WeakNext):
+            strong = isinstance(f, A.Next) != neg
             return self.unary("X" if strong else "WX", b(f.operand, neg))
-        if isinstance(f, Eventually | Always):
-            ev = isinstance(f, Eventually) != neg
+        if isinstance(f, A.Eventually | A.Always):
+            ev = isinstance(f, A.Eventually) != neg
             return self.unary("F" if ev else "G", b(f.operand, neg))
-        if isinstance(f, Until | Release):
-            until = isinstance(f, Until) != neg
+        if isinstance(f, A.Until | A.Release):
+            until = isinstance(f, A.Until) != neg
             return self.binary("U" if until else "R", b(f.left, neg), b(f.right, neg))
-        if isinstance(f, WeakUntil):
+        if isinstance(f, A.WeakUntil):
             if not neg:
                 return self.binary("W", b(f.left, False), b(f.right, False))
             # !(l W r) == !r U (!l & !r)
@@ -277,9 +189,8 @@ def _absorb(clauses: set | frozenset) -> frozenset:
 
 
 class _Progression:
-    def __init__(self, nnf: _NNF, n_classes: int) -> None:
+    def __init__(self, nnf: _NNF) -> None:
         self.nnf = nnf
-        self.n_classes = n_classes
         self.memo: dict[tuple[int, int], frozenset] = {}
 
     def prog(self, node: int, cls: int) -> frozenset:
@@ -326,11 +237,10 @@ class _Progression:
         return r
 
 
-def _compile_builtin(f: Formula, letters: tuple[str, ...], used: list[str], max_states: int) -> DFA:
+def _compile_builtin(f: A.Formula, letters: tuple[str, ...], used: list[str], max_states: int) -> DFA:
     nnf = _NNF({a: i for i, a in enumerate(used)})
     root = nnf.build(f, False)
-    n_classes = _class_count(letters, used)
-    progression = _Progression(nnf, n_classes)
+    progression = _Progression(nnf)
     clause_memo: dict[tuple[frozenset[int], int], frozenset] = {}
 
     def clause_succ(clause: frozenset[int], cls: int) -> frozenset:
@@ -345,184 +255,23 @@ def _compile_builtin(f: Formula, letters: tuple[str, ...], used: list[str], max_
             clause_memo[key] = r
         return r
 
+    def successor(dnf: frozenset | None, cls: int) -> frozenset:
+        if dnf is None:
+            return progression.prog(root, cls)
+        succ = _FALSE_DNF
+        for clause in dnf:
+            succ = _dnf_or(succ, clause_succ(clause, cls))
+        return succ
+
+    def accepts(dnf: frozenset) -> bool:  # the trace may end here: some clause holds only weak obligations
+        return any(all(not o & 1 for o in c) for c in dnf)
+
     # State 0 is the formula itself (it must hold at position 0); the others are DNFs of obligations.
-    ids: dict[frozenset, int] = {}
-    states: list[frozenset | None] = [None]
-    rows: list[list[int]] = []
-    accepting: set[int] = {0} if empty_trace_value(f) else set()
-
-    def state_id(dnf: frozenset) -> int:
-        i = ids.get(dnf)
-        if i is None:
-            i = ids[dnf] = len(states)
-            if i >= max_states:
-                raise DFATooLargeError(f, max_states)
-            states.append(dnf)
-            if any(all(not o & 1 for o in c) for c in dnf):  # the trace may end here
-                accepting.add(i)
-        return i
-
-    k = 0
-    while k < len(states):
-        dnf = states[k]
-        row = []
-        for cls in range(n_classes):
-            if dnf is None:
-                succ = progression.prog(root, cls)
-            else:
-                succ = _FALSE_DNF
-                for clause in dnf:
-                    succ = _dnf_or(succ, clause_succ(clause, cls))
-            row.append(state_id(succ))
-        rows.append(row)
-        k += 1
-    return _expand(letters, used, rows, accepting, f)
-
-
-# ---------------------------------------------------------------------------
-# spot
-def spot_available() -> bool:
-    """Whether Spot (the ``spottl`` wheel) can be imported here."""
-    try:
-        import spot  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def to_spot_syntax(f: Formula, names: dict[str, str] | None = None) -> str:
-    """``f`` in Spot's LTL syntax: strong next is ``X[!]``, weak next ``X`` (Spot's ``X`` is weak).
-
-    ``names`` renames atoms (the Spot backend uses ``p0, p1, ...`` so that no user name can
-    clash with Spot's keywords or with its ``alive`` proposition).
-    """
-
-    def s(g: Formula) -> str:
-        if isinstance(g, Atom):
-            return names[g.name] if names is not None else f'"{g.name}"'
-        if isinstance(g, Top):
-            return "1"
-        if isinstance(g, Bottom):
-            return "0"
-        ops1 = {Not: "!", Next: "X[!]", WeakNext: "X", Eventually: "F", Always: "G"}
-        for cls, op in ops1.items():
-            if isinstance(g, cls):
-                return f"{op}({s(g.operand)})"
-        ops2 = {And: "&", Or: "|", Implies: "->", Iff: "<->", Until: "U", Release: "R", WeakUntil: "W"}
-        for cls, op in ops2.items():
-            if isinstance(g, cls):
-                return f"({s(g.left)}) {op} ({s(g.right)})"
-        raise TypeError(f"not an LTLf formula node: {g!r}")
-
-    return s(f)
-
-
-def _compile_spot(f: Formula, letters: tuple[str, ...], used: list[str], max_states: int) -> DFA:
-    import spot
-    from spot import buddy
-
-    names = {a: f"p{i}" for i, a in enumerate(used)}
-    # from_ltlf encodes a finite trace as an infinite word: 'alive' holds on the trace, then never again.
-    ltl = spot.from_ltlf(spot.formula(to_spot_syntax(f, names)), "alive")
-    aut = spot.translate(ltl, "buchi", "sbacc", "deterministic")
-    bdict = aut.get_dict()
-    aut_vars = {str(ap): bdict.varnum(ap) for ap in aut.ap()}
-    alive = buddy.bdd_ithvar(aut_vars["alive"]) if "alive" in aut_vars else buddy.bddtrue
-    dead = buddy.bdd_nithvar(aut_vars["alive"]) if "alive" in aut_vars else buddy.bddtrue
-    n_classes = _class_count(letters, used)
-    # Letter class k: alive, p_k true and every other proposition false; the last class: all false.
-    letter_bdds = []
-    for k in range(n_classes):
-        b = alive
-        for name, var in aut_vars.items():
-            if name != "alive":
-                b = b & (buddy.bdd_ithvar(var) if name == f"p{k}" else buddy.bdd_nithvar(var))
-        letter_bdds.append(b)
-    n = aut.num_states()
-    edges: list[list[tuple[int, object]]] = [[] for _ in range(n)]
-    for s in range(n):
-        for e in aut.out(s):
-            edges[s].append((e.dst, e.cond))
-    end_accepting = _spot_end_accepting(aut, edges, dead, buddy.bddfalse)
-
-    # Subset construction over the one-hot letters: Spot's automaton is usually, not always, deterministic.
-    # State 0 is a copy of Spot's initial state whose acceptance follows our empty-trace convention.
-    start = frozenset({aut.get_init_state_number()})
-    ids: dict[frozenset[int], int] = {}
-    subsets: list[frozenset[int]] = [start]
-    accepting: set[int] = {0} if empty_trace_value(f) else set()
-    rows: list[list[int]] = []
-
-    def state_id(subset: frozenset[int]) -> int:
-        i = ids.get(subset)
-        if i is None:
-            i = ids[subset] = len(subsets)
-            if i >= max_states:
-                raise DFATooLargeError(f, max_states)
-            subsets.append(subset)
-            if subset & end_accepting:
-                accepting.add(i)
-        return i
-
-    k = 0
-    while k < len(subsets):
-        row = []
-        for cls in range(n_classes):
-            letter = letter_bdds[cls]
-            succ = frozenset(dst for s in subsets[k] for dst, cond in edges[s] if (cond & letter) != buddy.bddfalse)
-            row.append(state_id(succ))  # the empty subset is the rejecting sink that completes the DFA
-        rows.append(row)
-        k += 1
-    return _expand(letters, used, rows, accepting, f)
-
-
-def _spot_end_accepting(aut: object, edges: list[list[tuple[int, object]]], dead: object, false: object) -> set[int]:
-    """States where the finite trace may end: an accepting run on the '!alive' suffix starts there.
-
-    We compute this ourselves rather than call ``spot.to_finite``, which is only right when
-    the Büchi automaton has a particular shape: with nondeterministic automata (e.g. from
-    ``translate(..., "low")``) it rejected words that the formula accepts. Here: the
-    '!alive' edges form a graph; the trace may end in ``q`` iff from ``q`` that graph reaches
-    an accepting state lying on one of its cycles (a Büchi lasso).
-    """
-    n = len(edges)
-    acc = aut.acc()  # type: ignore[attr-defined]
-    if acc.is_t():
-        buchi = set(range(n))
-    elif acc.is_f():
-        return set()
-    else:
-        buchi = {s for s in range(n) if aut.state_is_accepting(s)}  # type: ignore[attr-defined]
-    succ: list[list[int]] = [[d for d, cond in edges[s] if (cond & dead) != false] for s in range(n)]
-    pred: list[list[int]] = [[] for _ in range(n)]
-    for s in range(n):
-        for d in succ[s]:
-            pred[d].append(s)
-    on_cycle = set()
-    for q in buchi:
-        seen: set[int] = set()
-        stack = list(succ[q])
-        while stack:
-            s = stack.pop()
-            if s == q:
-                on_cycle.add(q)
-                break
-            if s not in seen:
-                seen.add(s)
-                stack.extend(succ[s])
-    good = set(on_cycle)
-    stack = list(on_cycle)
-    while stack:
-        s = stack.pop()
-        for p in pred[s]:
-            if p not in good:
-                good.add(p)
-                stack.append(p)
-    return good
+    return explore(f, letters, used, None, successor, accepts, max_states)
 
 
 def compile_dfa(
-    formula: Formula | str, alphabet: Sequence[str], backend: Backend = "auto", max_states: int = 100_000
+    formula: A.Formula | str, alphabet: Sequence[str], backend: Backend = "auto", max_states: int = 100_000
 ) -> DFA:
     """The complete minimal DFA of ``formula`` over the one-hot ``alphabet``.
 
@@ -549,7 +298,7 @@ def compile_dfa(
         raise ValueError(f"backend must be 'auto', 'spot' or 'builtin', got {backend!r}")
     if not isinstance(max_states, int) or max_states < 1:
         raise ValueError(f"max_states must be a positive int, got {max_states!r}")
-    f, letters, used = _prepare(formula, alphabet)
+    f, letters, used = prepare(formula, alphabet)
     if backend == "auto":
         backend = "spot" if spot_available() else "builtin"
     if backend == "spot":
@@ -557,5 +306,5 @@ def compile_dfa(
             raise ImportError(
                 "backend='spot' needs Spot: pip install spottl (Linux x86_64), or use backend='builtin'"
             )
-        return _compile_spot(f, letters, used, max_states)
+        return compile_spot(f, letters, used, max_states)
     return _compile_builtin(f, letters, used, max_states)

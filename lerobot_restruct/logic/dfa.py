@@ -100,15 +100,7 @@ class DFA:
         for s, row in enumerate(self.transitions):
             for t in row:
                 preds[t].add(s)
-        live = set(self.accepting)
-        stack = list(self.accepting)
-        while stack:
-            t = stack.pop()
-            for s in preds[t]:
-                if s not in live:
-                    live.add(s)
-                    stack.append(s)
-        return frozenset(live)
+        return frozenset(reachable(self.accepting, preds))
 
     def is_dead(self, state: int) -> bool:
         """A rejecting sink: no accepting state is reachable from it."""
@@ -150,15 +142,7 @@ class DFA:
         return DFA(self.alphabet, transitions, accepting, 0, self.formula)
 
     def _reachable(self) -> set[int]:
-        seen = {self.initial}
-        stack = [self.initial]
-        while stack:
-            s = stack.pop()
-            for t in self.transitions[s]:
-                if t not in seen:
-                    seen.add(t)
-                    stack.append(t)
-        return seen
+        return reachable([self.initial], self.transitions)
 
     # -- serialisation and display ------------------------------------------
     def to_json(self) -> dict[str, Any]:
@@ -223,6 +207,18 @@ class DFA:
             moves = ", ".join(f"{a}:{t}" for a, t in zip(self.alphabet, row, strict=True))
             rows.append(f"  {mark} s{s}: {moves}")
         return "\n".join([head, *rows])
+
+
+def reachable(seeds: Iterable[int], successors: Sequence[Iterable[int]]) -> set[int]:
+    """The nodes reachable from ``seeds`` (themselves included) in the graph ``successors[node]``."""
+    seen = set(seeds)
+    stack = list(seen)
+    while stack:
+        for t in successors[stack.pop()]:
+            if t not in seen:
+                seen.add(t)
+                stack.append(t)
+    return seen
 
 
 def _compact(letters: Sequence[str], alphabet: Sequence[str]) -> str:

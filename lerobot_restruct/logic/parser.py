@@ -48,31 +48,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
-from .ast import (
-    FALSE,
-    IDENTIFIER,
-    STANDARD_KEYWORDS,
-    TRUE,
-    VLM_INFIX,
-    VLM_KEYWORDS,
-    VLM_PREFIX,
-    Always,
-    And,
-    Atom,
-    Eventually,
-    Formula,
-    Iff,
-    Implies,
-    Next,
-    Not,
-    Or,
-    Release,
-    Until,
-    WeakNext,
-    WeakUntil,
-    atoms,
-    depth,
-)
+from . import ast as A
 from .errors import LTLfParseError, UnknownPropositionError
 
 ParseSyntax = Literal["auto", "standard", "vlm"]
@@ -82,18 +58,25 @@ ParseSyntax = Literal["auto", "standard", "vlm"]
 MAX_PAREN_DEPTH = 64
 MAX_FORMULA_DEPTH = 200
 
-_UNARY = {"not": Not, "X": Next, "WX": WeakNext, "F": Eventually, "G": Always}
+_UNARY = {"not": A.Not, "X": A.Next, "WX": A.WeakNext, "F": A.Eventually, "G": A.Always}
 _BINARY = {
-    "and": And,
-    "or": Or,
-    "implies": Implies,
-    "iff": Iff,
-    "U": Until,
-    "R": Release,
-    "W": WeakUntil,
+    "and": A.And,
+    "or": A.Or,
+    "implies": A.Implies,
+    "iff": A.Iff,
+    "U": A.Until,
+    "R": A.Release,
+    "W": A.WeakUntil,
 }
 _VLM_BINARY_NAME = {"U": "U", "R": "R", "W": "W", "to": "implies", "and": "and", "or": "or", "iff": "iff"}
-_TEMPORAL_BINARY = frozenset({"U", "R", "W"})
+# The binary operators by precedence, loosest first: (operator names, right associative); see the module docstring.
+_PRECEDENCE: tuple[tuple[frozenset[str], bool], ...] = (
+    (frozenset({"iff"}), False),
+    (frozenset({"implies"}), True),
+    (frozenset({"or"}), False),
+    (frozenset({"and"}), False),
+    (frozenset({"U", "R", "W"}), True),
+)
 _EXPECT_OPERAND = "a proposition, 'true', 'false', a unary operator or '('"
 
 
@@ -136,7 +119,7 @@ _STD_WORDS = {
     "true": ("const", "true"),
     "false": ("const", "false"),
 }
-assert set(_STD_WORDS) == STANDARD_KEYWORDS
+assert set(_STD_WORDS) == A.STANDARD_KEYWORDS
 
 
 def _lex_standard(text: str) -> list[_Token]:
@@ -147,7 +130,7 @@ def _lex_standard(text: str) -> list[_Token]:
         if ch.isspace():
             i += 1
             continue
-        m = IDENTIFIER.match(text, i)
+        m = A.IDENTIFIER.match(text, i)
         if m:
             word = m.group()
             if word == "X" and text.startswith("[!]", m.end()):
@@ -214,10 +197,10 @@ def _lex_vlm_run(text: str, start: int, end: int, alphabet: frozenset[str]) -> l
                 k = best + 1
                 continue
         word = text[parts[k][0] : parts[k][1]]
-        if word in VLM_PREFIX:
+        if word in A.VLM_PREFIX:
             out.append(_Token("unary", word, parts[k][0], word))
             k += 1
-        elif word in VLM_INFIX:
+        elif word in A.VLM_INFIX:
             out.append(_Token("binary", _VLM_BINARY_NAME[word], parts[k][0], word))
             k += 1
         elif word in ("true", "false"):
@@ -225,10 +208,10 @@ def _lex_vlm_run(text: str, start: int, end: int, alphabet: frozenset[str]) -> l
             k += 1
         else:
             m = k
-            while m + 1 < len(parts) and text[parts[m + 1][0] : parts[m + 1][1]] not in VLM_KEYWORDS:
+            while m + 1 < len(parts) and text[parts[m + 1][0] : parts[m + 1][1]] not in A.VLM_KEYWORDS:
                 m += 1
             name = text[parts[k][0] : parts[m][1]]
-            if not IDENTIFIER.fullmatch(name):
+            if not A.IDENTIFIER.fullmatch(name):
                 raise LTLfParseError(
                     text, parts[k][0], "a proposition", repr(name), "a proposition name cannot start with a digit"
                 )
@@ -245,7 +228,7 @@ def looks_like_vlm(text: str, alphabet: Sequence[str] | None = None) -> bool:
     if _STANDARD_CHARS.search(text):
         return False
     known = frozenset(alphabet or ())
-    operator_words = VLM_KEYWORDS - {"true", "false"}
+    operator_words = A.VLM_KEYWORDS - {"true", "false"}
     for m in _WORD_RUN.finditer(text):
         run = m.group()
         if run in known:
@@ -274,59 +257,35 @@ class _Parser:
     def error(self, expected: str, hint: str | None = None) -> LTLfParseError:
         return LTLfParseError(self.text, self.tok.pos, expected, _found(self.tok), hint)
 
-    def is_binary(self, *names: str) -> bool:
-        return self.tok.kind == "binary" and self.tok.value in names
-
-    def parse(self) -> Formula:
-        f = self.iff()
+    def parse(self) -> A.Formula:
+        f = self.binary()
         if self.tok.kind != "eof":
             raise self.error("an operator or end of input", "unbalanced ')'" if self.tok.kind == ")" else None)
         return f
 
-    def iff(self) -> Formula:
-        left = self.implies()
-        while self.is_binary("iff"):
-            self.i += 1
-            left = Iff(left, self.implies())
-        return left
-
-    def implies(self) -> Formula:
-        operands = [self.or_()]
-        while self.is_binary("implies"):
-            self.i += 1
-            operands.append(self.or_())
-        result = operands[-1]
-        for f in reversed(operands[:-1]):  # right associative
-            result = Implies(f, result)
-        return result
-
-    def or_(self) -> Formula:
-        left = self.and_()
-        while self.is_binary("or"):
-            self.i += 1
-            left = Or(left, self.and_())
-        return left
-
-    def and_(self) -> Formula:
-        left = self.temporal()
-        while self.is_binary("and"):
-            self.i += 1
-            left = And(left, self.temporal())
-        return left
-
-    def temporal(self) -> Formula:
-        operands = [self.unary()]
+    def binary(self, level: int = 0) -> A.Formula:
+        """The operators of ``_PRECEDENCE[level]`` over operands of the tighter levels; a loop within a level,
+        so long chains do not recurse."""
+        if level == len(_PRECEDENCE):
+            return self.unary()
+        names, right_associative = _PRECEDENCE[level]
+        operands = [self.binary(level + 1)]
         ops: list[str] = []
-        while self.tok.kind == "binary" and self.tok.value in _TEMPORAL_BINARY:
+        while self.tok.kind == "binary" and self.tok.value in names:
             ops.append(self.tok.value)
             self.i += 1
-            operands.append(self.unary())
-        result = operands[-1]
-        for op, f in zip(reversed(ops), reversed(operands[:-1]), strict=True):  # right associative
-            result = _BINARY[op](f, result)
+            operands.append(self.binary(level + 1))
+        if right_associative:
+            result = operands[-1]
+            for op, f in zip(reversed(ops), reversed(operands[:-1]), strict=True):
+                result = _BINARY[op](f, result)
+            return result
+        result = operands[0]
+        for op, f in zip(ops, operands[1:], strict=True):
+            result = _BINARY[op](result, f)
         return result
 
-    def unary(self) -> Formula:
+    def unary(self) -> A.Formula:
         ops: list[str] = []
         while self.tok.kind == "unary":  # a loop, not recursion: '!!!!...a' must not hit the recursion limit
             ops.append(self.tok.value)
@@ -336,20 +295,20 @@ class _Parser:
             f = _UNARY[op](f)
         return f
 
-    def primary(self) -> Formula:
+    def primary(self) -> A.Formula:
         tok = self.tok
         if tok.kind == "atom":
             self.i += 1
-            return Atom(tok.value)
+            return A.Atom(tok.value)
         if tok.kind == "const":
             self.i += 1
-            return TRUE if tok.value == "true" else FALSE
+            return A.TRUE if tok.value == "true" else A.FALSE
         if tok.kind == "(":
             if self.parens >= MAX_PAREN_DEPTH:
                 raise self.error(f"at most {MAX_PAREN_DEPTH} nested parentheses", "the formula is nested too deeply")
             self.parens += 1
             self.i += 1
-            f = self.iff()
+            f = self.binary()
             if self.tok.kind != ")":
                 raise self.error("')' or an operator")
             self.i += 1
@@ -363,7 +322,7 @@ class _Parser:
         raise self.error(_EXPECT_OPERAND, hint)
 
 
-def parse(text: str, syntax: ParseSyntax = "auto", alphabet: Sequence[str] | None = None) -> Formula:
+def parse(text: str, syntax: ParseSyntax = "auto", alphabet: Sequence[str] | None = None) -> A.Formula:
     """Parse an LTLf formula.
 
     Args:
@@ -394,7 +353,7 @@ def parse(text: str, syntax: ParseSyntax = "auto", alphabet: Sequence[str] | Non
         if mixed and alphabet is not None:
             raise _mixed_syntax_error(text, tokens, mixed[0], alphabet) from None
         raise
-    d = depth(formula)
+    d = A.depth(formula)
     if d > MAX_FORMULA_DEPTH:
         run, op, pos = _longest_operator_run(tokens)
         if run + 1 > MAX_FORMULA_DEPTH // 2:
@@ -410,7 +369,7 @@ def parse(text: str, syntax: ParseSyntax = "auto", alphabet: Sequence[str] | Non
             "split it into smaller formulas",
         )
     if alphabet is not None:
-        unknown = atoms(formula) - known
+        unknown = A.atoms(formula) - known
         mixed = sorted(a for a in unknown if _reads_as_vlm(a, known))
         if mixed and syntax == "standard":
             raise _mixed_syntax_error(text, tokens, mixed[0], alphabet)

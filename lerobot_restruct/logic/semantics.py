@@ -33,25 +33,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence, Set
 
-from .ast import (
-    Always,
-    And,
-    Atom,
-    Bottom,
-    Eventually,
-    Formula,
-    Iff,
-    Implies,
-    Next,
-    Not,
-    Or,
-    Release,
-    Top,
-    Until,
-    WeakNext,
-    WeakUntil,
-    subformulas,
-)
+from . import ast as A
 
 Letter = Set[str] | str
 
@@ -71,7 +53,7 @@ def _letters(trace: Sequence[Letter]) -> list[Set[str]]:
     return out
 
 
-def evaluate(f: Formula, trace: Sequence[Letter]) -> bool:
+def evaluate(f: A.Formula, trace: Sequence[Letter]) -> bool:
     """Whether the finite ``trace`` satisfies ``f`` (definitions in the module docstring)."""
     letters = _letters(trace)
     n = len(letters)
@@ -79,33 +61,33 @@ def evaluate(f: Formula, trace: Sequence[Letter]) -> bool:
         return empty_trace_value(f)
     # val[id(node)][i] = pi, i |= node; children are computed first (post-order).
     val: dict[int, list[bool]] = {}
-    for node in subformulas(f):
+    for node in A.subformulas(f):
         if id(node) in val:
             continue
-        if isinstance(node, Atom):
+        if isinstance(node, A.Atom):
             v = [node.name in letter for letter in letters]
-        elif isinstance(node, Top | Bottom):
-            v = [isinstance(node, Top)] * n
-        elif isinstance(node, Not):
+        elif isinstance(node, A.Top | A.Bottom):
+            v = [isinstance(node, A.Top)] * n
+        elif isinstance(node, A.Not):
             v = [not x for x in val[id(node.operand)]]
-        elif isinstance(node, Next | WeakNext):
-            v = val[id(node.operand)][1:] + [isinstance(node, WeakNext)]
-        elif isinstance(node, Eventually | Always):
+        elif isinstance(node, A.Next | A.WeakNext):
+            v = val[id(node.operand)][1:] + [isinstance(node, A.WeakNext)]
+        elif isinstance(node, A.Eventually | A.Always):
             a, v = val[id(node.operand)], [False] * n
-            always = isinstance(node, Always)
+            always = isinstance(node, A.Always)
             acc = always  # past the end: F false, G true
             for i in range(n - 1, -1, -1):
                 acc = (a[i] and acc) if always else (a[i] or acc)
                 v[i] = acc
-        elif isinstance(node, And | Or | Implies | Iff):
+        elif isinstance(node, A.And | A.Or | A.Implies | A.Iff):
             a, b = val[id(node.left)], val[id(node.right)]
-            op = {And: lambda x, y: x and y, Or: lambda x, y: x or y,
-                  Implies: lambda x, y: (not x) or y, Iff: lambda x, y: x == y}[type(node)]
+            op = {A.And: lambda x, y: x and y, A.Or: lambda x, y: x or y,
+                  A.Implies: lambda x, y: (not x) or y, A.Iff: lambda x, y: x == y}[type(node)]
             v = [op(x, y) for x, y in zip(a, b, strict=True)]
-        elif isinstance(node, Until | Release | WeakUntil):
+        elif isinstance(node, A.Until | A.Release | A.WeakUntil):
             a, b, v = val[id(node.left)], val[id(node.right)], [False] * n
-            release = isinstance(node, Release)
-            acc = not isinstance(node, Until)  # past the end: U false, R and W true
+            release = isinstance(node, A.Release)
+            acc = not isinstance(node, A.Until)  # past the end: U false, R and W true
             for i in range(n - 1, -1, -1):
                 acc = (b[i] and (a[i] or acc)) if release else (b[i] or (a[i] and acc))
                 v[i] = acc
@@ -115,25 +97,25 @@ def evaluate(f: Formula, trace: Sequence[Letter]) -> bool:
     return val[id(f)][0]
 
 
-def empty_trace_value(f: Formula) -> bool:
+def empty_trace_value(f: A.Formula) -> bool:
     """Whether the empty trace satisfies ``f``, by the convention in the module docstring."""
     val: dict[int, bool] = {}
-    for node in subformulas(f):
-        if isinstance(node, Atom | Bottom | Next | Eventually | Until):
+    for node in A.subformulas(f):
+        if isinstance(node, A.Atom | A.Bottom | A.Next | A.Eventually | A.Until):
             v = False
-        elif isinstance(node, Top | WeakNext | Always | Release | WeakUntil):
+        elif isinstance(node, A.Top | A.WeakNext | A.Always | A.Release | A.WeakUntil):
             v = True
-        elif isinstance(node, Not):
+        elif isinstance(node, A.Not):
             v = not val[id(node.operand)]
         else:
             a, b = val[id(node.left)], val[id(node.right)]  # type: ignore[attr-defined]
-            if isinstance(node, And):
+            if isinstance(node, A.And):
                 v = a and b
-            elif isinstance(node, Or):
+            elif isinstance(node, A.Or):
                 v = a or b
-            elif isinstance(node, Implies):
+            elif isinstance(node, A.Implies):
                 v = (not a) or b
-            elif isinstance(node, Iff):
+            elif isinstance(node, A.Iff):
                 v = a == b
             else:
                 raise TypeError(f"not an LTLf formula node: {node!r}")

@@ -40,27 +40,7 @@ from dataclasses import dataclass, field
 from itertools import chain
 from typing import Any
 
-from lerobot_restruct.logic import (
-    Always,
-    And,
-    Atom,
-    Bottom,
-    Eventually,
-    Formula,
-    Iff,
-    Implies,
-    Next,
-    Not,
-    Or,
-    Release,
-    Until,
-    WeakNext,
-    WeakUntil,
-    atoms,
-    evaluate,
-    next_free,
-    parse,
-)
+from lerobot_restruct.logic import Atom, Bottom, Formula, Iff, Implies, Not, Or, atoms, evaluate, next_free, parse
 from lerobot_restruct.logic.ast import substitute_atoms
 from lerobot_restruct.skeleton import Skeleton, SkeletonError, refine_cluster
 
@@ -248,11 +228,9 @@ def atom_polarities(f: Formula, sign: int = 1) -> dict[str, set[int]]:
             for side in (g.left, g.right):
                 walk(side, s)
                 walk(side, -s)
-        elif isinstance(g, Next | WeakNext | Eventually | Always):
-            walk(g.operand, s)
-        elif isinstance(g, And | Or | Until | Release | WeakUntil):
-            walk(g.left, s)
-            walk(g.right, s)
+        else:  # the other operators (& | X WX F G U R W) are monotone in every operand
+            for child in g.children():
+                walk(child, s)
 
     walk(f, sign)
     return out
