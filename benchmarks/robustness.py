@@ -1,29 +1,38 @@
-"""stack_cube over data and training seeds: generate -> train -> steer -> eval on a grid, and the table.
+"""A task over data and training seeds: generate -> train -> steer -> eval on a grid, and the table.
 
 Usage:
-    python benchmarks/stack_cube_robustness.py --work_dir /tmp/stack_grid \
+    python benchmarks/robustness.py --task stack_cube --work_dir /tmp/stack_grid \
         --demos 50 --gen_seeds 11,23,5 --train_seeds 0,1 [--steps 500] [--episodes 50] [--eval_seeds 0,1,2]
+    python benchmarks/robustness.py --task avoid_strip --work_dir /tmp/avoid_grid --demos 100 \
+        --train_args="--policy.extraction.noise_frames=nearest"
 
 For every number of demonstrations N, generation seed G and training seed S it runs, through the
 project's own commands (each stage is skipped when its output already exists, so a grid can be
 resumed or grown):
 
-1. ``lerobot-restruct generate --task stack_cube --episodes N --seed G``;
-2. ``lerobot-train --config_path=<the ready stack_cube config> --seed=S --steps=...``;
-3. ``lerobot-restruct steer`` with phi1 (red on green) and phi2 (green on red), over the task's labels;
+1. ``lerobot-restruct generate --task T --episodes N --seed G``;
+2. ``lerobot-train --config_path=<the ready config of T> --seed=S --steps=... <--train_args>``;
+3. ``lerobot-restruct steer`` with the task's phi1 and phi2, over the task's labels (``--steer_args`` added);
 4. ``lerobot-restruct eval``: the base policy's SR, and each steered policy's SRP on its preference.
 
 Steps 3 and 4 call the commands' ``main`` in this process (the same code and arguments, imported once).
 
+``--steps`` defaults to the ready config's budget (stack_cube: 500, the demo's). A work dir holds one task;
+runs with ``--train_args`` or ``--steer_args`` go to their own folder (``runs/<hash of the args>/``, the
+args written beside them), so a grid over flags resumes too.
+
 It prints one line per run and, per N, the mean and range over the runs (BENCHMARKS.md, "stack_cube
-over data and training seeds"). ``--jobs`` runs that many grid cells at once (trainings dominate).
+over data and training seeds", "avoid_strip (issue 19)"). ``--jobs`` runs that many grid cells at once
+(trainings dominate).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
+import shlex
 import subprocess
 import sys
 import threading
@@ -32,8 +41,11 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-TASK = "stack_cube"
 PREFS = ("phi1", "phi2")
+# Grid defaults that differ from "100 demonstrations, the ready config's steps": stack_cube keeps the
+# demo's 500 steps and the cliff's 30/50/100 (its earlier script's runs); peg_insert's config needs 600.
+DEFAULT_DEMOS = {"stack_cube": [30, 50, 100], "peg_insert": [600]}
+DEFAULT_STEPS = {"stack_cube": 500}
 
 
 @dataclass(frozen=True)
@@ -95,11 +107,25 @@ class Grid:
 
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
+        self.task: str = args.task
         self.work = Path(args.work_dir)
         self.work.mkdir(parents=True, exist_ok=True)
+        stamp = self.work / "task.txt"
+        if stamp.exists() and stamp.read_text().strip() != self.task:
+            raise SystemExit(f"{self.work} holds a {stamp.read_text().strip()} grid; give another --work_dir")
+        stamp.write_text(self.task + "\n")
         self._locks: dict[tuple[int, int], threading.Lock] = {}
         self._guard = threading.Lock()
-        self.config = str(resources.files("lerobot_restruct.configs.policy").joinpath(f"{TASK}.json"))
+        self.config = str(resources.files("lerobot_restruct.configs.policy").joinpath(f"{self.task}.json"))
+        self.train_args: list[str] = shlex.split(args.train_args)
+        self.steer_args: list[str] = shlex.split(args.steer_args)
+        self.runs = self.work / "runs"
+        if self.train_args or self.steer_args:
+            # Flags change the runs: their own folder, named by the flags, so a grid over flags resumes.
+            flags = json.dumps({"train_args": self.train_args, "steer_args": self.steer_args})
+            self.runs = self.runs / hashlib.sha1(flags.encode()).hexdigest()[:8]
+            self.runs.mkdir(parents=True, exist_ok=True)
+            (self.runs / "args.json").write_text(flags + "\n")
 
     def dataset(self, demos: int, seed: int) -> Path:
         """The dataset of ``demos`` demonstrations at generation seed ``seed`` (generated once)."""
@@ -109,7 +135,7 @@ class Grid:
         with lock:
             if not (root / "meta" / "info.json").exists():
                 root.parent.mkdir(parents=True, exist_ok=True)
-                cmd = [_tool("lerobot-restruct"), "generate", "--task", TASK, "--episodes", str(demos),
+                cmd = [_tool("lerobot-restruct"), "generate", "--task", self.task, "--episodes", str(demos),
                        "--root", str(root), "--seed", str(seed)]
                 _run(cmd, self.work / "data" / f"n{demos}_g{seed}.log")
         return root
@@ -118,13 +144,14 @@ class Grid:
         """Every stage of one cell; returns base SR and the steered SRPs (fractions)."""
         a = self.args
         data = self.dataset(cell.demos, cell.gen_seed)
-        out = self.work / "runs" / f"n{cell.demos}_g{cell.gen_seed}_s{cell.train_seed}"
+        out = self.runs / f"n{cell.demos}_g{cell.gen_seed}_s{cell.train_seed}"
         out.mkdir(parents=True, exist_ok=True)
         ckpt = out / "train" / "checkpoints" / "last" / "pretrained_model"
         if not (ckpt / "config.json").exists():
             cmd = [_tool("lerobot-train"), f"--config_path={self.config}", f"--dataset.root={data}",
                    f"--steps={a.steps}", f"--save_freq={a.steps}", f"--policy.scheduler_decay_steps={a.steps}",
-                   f"--seed={cell.train_seed}", "--wandb.enable=false", f"--output_dir={out / 'train'}"]
+                   f"--seed={cell.train_seed}", "--wandb.enable=false", f"--output_dir={out / 'train'}",
+                   *self.train_args]
             if (out / "train").exists():
                 import shutil
 
@@ -132,14 +159,14 @@ class Grid:
             _run(cmd, out / "train.log")
         from lerobot_restruct.envs import get_task
 
-        task = get_task(TASK)
+        task = get_task(self.task)
         result: dict[str, float] = {}
         policies = {"base": ckpt}
         for p in PREFS:
             target = out / p
             if not (target / "config.json").exists():
                 argv = [f"--policy.path={ckpt}", f"--preference={task.preferences[p].formula}", "--syntax=labels",
-                        f"--output_dir={target}"]
+                        f"--output_dir={target}", *self.steer_args]
                 try:
                     _run_main("lerobot_restruct.steering.cli", argv, out / f"steer_{p}.log")
                 except Exception:  # noqa: BLE001  (seen once in a worker thread; the command itself is the reference)
@@ -155,8 +182,8 @@ class Grid:
             res = out / f"eval_{name}.json"
             if not res.exists():
                 pref = "phi1" if name == "base" else name
-                argv = [f"--policy.path={path}", f"--task={TASK}", f"--preference={pref}", f"--episodes={a.episodes}",
-                        f"--seeds={seeds}", f"--output={res}"]
+                argv = [f"--policy.path={path}", f"--task={self.task}", f"--preference={pref}",
+                        f"--episodes={a.episodes}", f"--seeds={seeds}", f"--output={res}"]
                 _run_main("lerobot_restruct.evaluate", argv, out / f"eval_{name}.log")
             r = json.loads(res.read_text())
             result[name] = r["sr"] if name == "base" else r["srp"]
@@ -174,15 +201,29 @@ def _fmt(values: list[float]) -> str:
 def main(argv: list[str] | None = None) -> int:
     """The command-line entry point; returns the exit status."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    from lerobot_restruct.envs import TASKS
+
+    p.add_argument("--task", required=True, choices=sorted(TASKS), help="the task (its ready config is trained)")
     p.add_argument("--work_dir", required=True, help="where datasets, checkpoints and results go (reused)")
-    p.add_argument("--demos", type=_int_list, default=[30, 50, 100], help="numbers of demonstrations, e.g. 30,50,100")
+    p.add_argument("--demos", type=_int_list, default=None,
+                   help="numbers of demonstrations, e.g. 30,50,100 (default 100; stack_cube 30,50,100; peg_insert 600)")
     p.add_argument("--gen_seeds", type=_int_list, default=[11, 23, 5], help="dataset generation seeds")
     p.add_argument("--train_seeds", type=_int_list, default=[0, 1], help="training seeds")
-    p.add_argument("--steps", type=int, default=500, help="training steps (default 500, the demo's)")
+    p.add_argument("--steps", type=int, default=None,
+                   help="training steps (default: the ready config's; stack_cube 500, the demo's)")
+    p.add_argument("--train_args", default="",
+                   help="extra lerobot-train flags, one string, e.g. \"--policy.extraction.deterministic=true\"")
+    p.add_argument("--steer_args", default="",
+                   help="extra lerobot-restruct steer flags, e.g. \"--replay=compositional\"")
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per eval seed")
     p.add_argument("--eval_seeds", type=_int_list, default=[0, 1, 2], help="evaluation seeds")
     p.add_argument("--jobs", type=int, default=2, help="grid cells run at once (default 2)")
     args = p.parse_args(argv)
+    if args.demos is None:
+        args.demos = DEFAULT_DEMOS.get(args.task, [100])
+    if args.steps is None:
+        config = resources.files("lerobot_restruct.configs.policy").joinpath(f"{args.task}.json")
+        args.steps = DEFAULT_STEPS.get(args.task, json.loads(config.read_text())["steps"])
     for name in ("demos", "gen_seeds", "train_seeds", "eval_seeds"):
         if not getattr(args, name):
             p.error(f"--{name} is empty; give at least one value")
@@ -208,7 +249,9 @@ def main(argv: list[str] | None = None) -> int:
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         list(pool.map(one, cells))
 
-    print(f"\nstack_cube, ready config, {args.steps} steps; eval {args.episodes} episodes x seeds {args.eval_seeds}")
+    flags = " ".join(grid.train_args + grid.steer_args)
+    print(f"\n{args.task}, ready config{' + ' + flags if flags else ''}, {args.steps} steps; "
+          f"eval {args.episodes} episodes x seeds {args.eval_seeds}")
     print(f"{'demos':>5}  {'runs':>4}  {'base SR mean [min, max]':>24}  {'phi1 SRP':>20}  {'phi2 SRP':>20}")
     failed = 0
     for n in args.demos:
