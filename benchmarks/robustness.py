@@ -165,10 +165,10 @@ class Grid:
         for p in PREFS:
             target = out / p
             if not (target / "config.json").exists():
-                argv = [f"--policy.path={ckpt}", f"--preference={task.preferences[p].formula}", "--syntax=labels",
+                argv = [f"--policy.path={ckpt}", f"--preference={task.preferences[p].formula}", "--vocabulary=labels",
                         f"--output_dir={target}", *self.steer_args]
                 try:
-                    _run_main("lerobot_restruct.steering.cli", argv, out / f"steer_{p}.log")
+                    _run_main("lerobot_restruct.scripts.steer", argv, out / f"steer_{p}.log")
                 except Exception:  # noqa: BLE001  (seen once in a worker thread; the command itself is the reference)
                     import shutil
                     import traceback
@@ -184,7 +184,7 @@ class Grid:
                 pref = "phi1" if name == "base" else name
                 argv = [f"--policy.path={path}", f"--task={self.task}", f"--preference={pref}",
                         f"--episodes={a.episodes}", f"--seeds={seeds}", f"--output={res}"]
-                _run_main("lerobot_restruct.evaluate", argv, out / f"eval_{name}.log")
+                _run_main("lerobot_restruct.scripts.eval", argv, out / f"eval_{name}.log")
             r = json.loads(res.read_text())
             result[name] = r["sr"] if name == "base" else r["srp"]
             if name == "base":

@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         used = ""
         for mode in ("strict", "compositional"):
             try:
-                result = steer_skeleton(sk, pref.formula, syntax="labels", replay=mode)
+                result = steer_skeleton(sk, pref.formula, vocabulary="labels", replay=mode)
                 used = mode
                 break
             except SteeringError as e:

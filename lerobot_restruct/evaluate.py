@@ -1,4 +1,4 @@
-"""``lerobot-restruct eval``: success rate (SR) and success under the preference (SRP).
+"""Success rate (SR) and success under the preference (SRP); ``lerobot-restruct eval`` runs it.
 
 SR counts episodes the task's own success test accepts, whatever the preference.
 SRP counts those that also satisfy the preference, judged on the simulator's
@@ -12,13 +12,10 @@ class and its processors are loaded by LeRobot's own factory.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import json
 import numbers
 import re
 import statistics
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -26,16 +23,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from lerobot_restruct.cli_checks import int_at_least
-
-EPILOG = """examples:
-  lerobot-restruct eval --policy.path=outputs/train/stack/checkpoints/last/pretrained_model \\
-      --task=stack_cube --episodes=50 --seeds=0,1,2 --output=base.json
-  lerobot-restruct eval --policy.path=outputs/steered/red_on_top --task=stack_cube \\
-      --preference=phi1 --episodes=50 --seeds=0,1,2 --output=phi1.json
-  lerobot-restruct eval --policy.path=P --task=stack_cube --preference="F(red_on_green)"
-"""
 
 
 @dataclass
@@ -411,57 +398,3 @@ def evaluate(
         strip_path=strip_path,
     )
     return summarize(records, task, str(policy_path), name, formula, seeds, episodes, order, time.perf_counter() - t0)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The command's argument parser (with examples in its help)."""
-    p = argparse.ArgumentParser(
-        prog="lerobot-restruct eval",
-        description="Evaluate SR and SRP of a LeRobot policy checkpoint on a task of the suite.",
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint folder or hub id")
-    p.add_argument("--task", "--env.type", dest="task", required=True,
-                   help="the suite task to run, e.g. stack_cube (--env.type is the same flag, as in lerobot-eval)")
-    p.add_argument("--preference", default=None, help="a named preference (phi1), or an LTLf formula over labels")
-    p.add_argument("--episodes", type=int_at_least(1), default=50, help="episodes per seed (default 50)")
-    p.add_argument("--seeds", default="0,1,2",
-                   help="comma-separated distinct seeds >= 0 (default 0,1,2); they fix the scenes and the policy's "
-                   "sampling noise")
-    p.add_argument("--batch_size", type=int_at_least(1), default=8, help="environments run side by side")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--output", default=None, help="write the result as JSON here (a new file)")
-    p.add_argument("--strip", default=None, help="draw the first episode as a strip of frames (PNG) here (a new file)")
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    """The command-line entry point; returns the exit status (0 ok, 2 a bad request: nothing run or written)."""
-    from lerobot_restruct.cli_checks import UsageError, check_device, check_new_file, parse_seeds
-
-    args = build_parser().parse_args(argv)
-    try:
-        # Every check before the evaluation: a result must not be lost to a bad --output at the end.
-        seeds = parse_seeds(args.seeds)
-        check_device(args.device)
-        out = check_new_file(args.output, "--output", make_parents=True) if args.output is not None else None
-        if args.strip is not None:
-            check_new_file(args.strip, "--strip", make_parents=True)
-        result = evaluate(args.policy_path, args.task, args.preference, args.episodes, seeds, args.batch_size,
-                          args.device, strip_path=args.strip)
-    except (EvalError, UsageError) as e:
-        print(f"lerobot-restruct eval: error: {e}", file=sys.stderr)
-        return 2
-    print(result.summary())
-    if out is not None:
-        from lerobot_restruct.cli_checks import write_text_atomic
-
-        out.parent.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(out, json.dumps(result.to_json(), indent=2))
-        print(f"wrote {out}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -26,7 +26,7 @@ import logging
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -37,6 +37,10 @@ from torch import Tensor, nn
 
 from .configuration_restruct import RestructConfig
 from .skeleton import Skeleton, SkeletonError, behaviour_signature
+
+if TYPE_CHECKING:  # annotations only: steering is an upper layer, imported lazily where it runs
+    from .steering.options import SteerOptions
+    from .steering.pipeline import SteerResult
 
 logger = logging.getLogger(__name__)
 
@@ -925,11 +929,27 @@ class RestructPolicy(PreTrainedPolicy):
             new.__dict__["_base"] = self.__dict__.get("_base") or self
         return new
 
-    def steer(self, preference: Any, **kwargs: Any) -> RestructPolicy:
-        """Steer the policy to a preference (LTLf text, natural language, ...): see ``lerobot_restruct.steering``."""
+    # What steering computed for this policy; set by the steering layer on the copy it returns.
+    _steer_result: SteerResult | None = None
+
+    def steer(self, preference: Any, options: SteerOptions | None = None, **overrides: Any) -> RestructPolicy:
+        """A steered copy of this policy for ``preference`` (LTLf over clusters or task labels, or natural language).
+
+        ``options`` holds the steering settings (``lerobot_restruct.steering.SteerOptions``); keyword ``overrides``
+        of its fields (``vocabulary="clusters"``, ``replay="compositional"``, ...) apply on top, and an unknown
+        keyword raises ``TypeError``. This policy is unchanged; ``steered.unsteer()`` returns it.
+        """
         from . import steering  # lazy: steering is an upper layer
 
-        return steering.steer_policy(self, preference, **kwargs)
+        return steering.steer_policy(self, preference, options, **overrides)
+
+    @property
+    def steer_result(self) -> SteerResult | None:
+        """What steering computed for this policy (formula, DFA, replay, timings); ``None`` unless it was steered here.
+
+        A steered policy loaded from a checkpoint has none (its ``steering.json`` records the same).
+        """
+        return self._steer_result
 
     def unsteer(self) -> RestructPolicy:
         """The base (unsteered) policy this one was steered from, or itself when it is not steered.

@@ -83,7 +83,7 @@ def test_readme_commands_on_the_demo_outputs(demo: Path, tmp_path: Path) -> None
     policy = RestructPolicy.from_pretrained(str(ckpt))
     cluster = next(s for s in policy.skeleton.alphabet.symbols if s.startswith("c"))
     _run(str(BIN / "lerobot-restruct"), "steer", f"--policy.path={ckpt}", f"--preference=F_{cluster}",
-         "--syntax", "clusters", f"--output_dir={tmp_path / 'steered'}")
+         "--vocabulary", "clusters", f"--output_dir={tmp_path / 'steered'}")
     assert (tmp_path / "steered" / "config.json").is_file()
     # Steering from Python, as the README shows.
     steered = policy.steer("F(red_on_green) & G(!green_on_red)")

@@ -26,16 +26,16 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.policies.factory import make_pre_post_processors
 
-from lerobot_restruct.cli import main as top_main
 from lerobot_restruct.configuration_restruct import RestructConfig
 from lerobot_restruct.envs import get_task
 from lerobot_restruct.envs.generate import main as generate_main
 from lerobot_restruct.evaluate import check_policy_fits_task, policy_task_mismatch
-from lerobot_restruct.evaluate import main as eval_main
 from lerobot_restruct.modeling_restruct import RestructPolicy
+from lerobot_restruct.scripts.eval import main as eval_main
+from lerobot_restruct.scripts.lerobot_restruct import main as top_main
+from lerobot_restruct.scripts.steer import main as steer_main
 from lerobot_restruct.skeleton import PMM, Alphabet, Edge, Skeleton, Trajectory, fill_action_lists
 from lerobot_restruct.skeleton.extract.cli import main as extract_main
-from lerobot_restruct.steering.cli import main as steer_main
 
 torch.set_num_threads(1)
 
@@ -484,7 +484,7 @@ def test_top_level_passes_refusals_on_and_turns_ctrl_c_into_a_message(
     rc, err = call(top_main, ["eval", f"--policy.path={checkpoint}", "--task=stack_cube", "--seeds=1,1"], capsys)
     assert rc == 2
     assert_refused(rc, err, "seed(s) [1] given more than once")
-    import lerobot_restruct.evaluate as ev
+    import lerobot_restruct.scripts.eval as ev
 
     def interrupted(argv: list[str]) -> int:
         raise KeyboardInterrupt

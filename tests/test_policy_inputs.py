@@ -99,9 +99,9 @@ def test_another_policy_types_config_is_a_clear_error() -> None:
 def test_unsteer_works_on_a_loaded_steered_checkpoint(tmp_path: Path) -> None:
     sk = make_skeleton()
     base = _policy(sk)
-    steered = base.steer("F b", syntax="clusters")
+    steered = base.steer("F b", vocabulary="clusters")
     assert steered.config.base_skeleton == base.config.skeleton and base.config.base_skeleton is None
-    twice = steered.steer("G !c", syntax="clusters")
+    twice = steered.steer("G !c", vocabulary="clusters")
     assert twice.config.base_skeleton == base.config.skeleton  # the root base, not the intermediate one
     steered.save_pretrained(tmp_path / "steered")
     loaded = RestructPolicy.from_pretrained(tmp_path / "steered")

@@ -15,7 +15,7 @@ from lerobot.processor import PolicyProcessorPipeline
 
 from lerobot_restruct.configuration_restruct import RestructConfig
 from lerobot_restruct.modeling_restruct import RestructPolicy
-from lerobot_restruct.steering.cli import build_parser, main, resolve_named_preference
+from lerobot_restruct.scripts.steer import build_parser, main, resolve_named_preference
 
 torch.set_num_threads(1)
 
@@ -72,9 +72,12 @@ def test_steer_writes_a_loadable_checkpoint(checkpoint: Path, tmp_path: Path, ca
 def test_without_replay_and_cluster_syntax(checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "o"
     out.mkdir()  # an existing empty folder is fine
+    # --syntax is the old name of --vocabulary: still accepted, with a one-line note
     rc = main([f"--policy.path={checkpoint}", "--preference=G_not_c0_or_F_c3", "--syntax", "clusters",
                "--replay", "none", f"--output_dir={out}", "--no_pictures"])
-    assert rc == 0 and "pruned edges: 0" in capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert rc == 0 and "pruned edges: 0" in captured.out
+    assert "note: --syntax is deprecated; it is now --vocabulary" in captured.err
     assert (out / "config.json").is_file() and not (out / "dfa.png").exists()
 
 
@@ -84,7 +87,7 @@ def test_without_replay_and_cluster_syntax(checkpoint: Path, tmp_path: Path, cap
         ("F (c3 &", [], "not a valid LTLf formula"),
         ("F yellow_on_green", [], "no cluster can ground"),
         ("G !c3", [], "no representative trajectory satisfies"),
-        ("put red first", ["--syntax", "natural", "--vlm.base_url=http://127.0.0.1:9/v1", "--vlm.model=m",
+        ("put red first", ["--vocabulary", "natural", "--vlm.base_url=http://127.0.0.1:9/v1", "--vlm.model=m",
                            "--vlm.max_retries=0", "--vlm.timeout=2"], "cannot reach"),
     ],
 )
@@ -117,7 +120,7 @@ def test_missing_checkpoint_and_help(tmp_path: Path, capsys: pytest.CaptureFixtu
 
 
 def test_top_level_dispatch(capsys: pytest.CaptureFixture) -> None:
-    from lerobot_restruct.cli import main as top
+    from lerobot_restruct.scripts.lerobot_restruct import main as top
 
     with pytest.raises(SystemExit) as e:
         top(["steer", "--help"])
@@ -126,7 +129,7 @@ def test_top_level_dispatch(capsys: pytest.CaptureFixture) -> None:
 
 def test_a_failure_while_saving_leaves_nothing(checkpoint: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                capsys: pytest.CaptureFixture) -> None:
-    import lerobot_restruct.steering.cli as cli
+    import lerobot_restruct.scripts.steer as cli
 
     def broken(result, out):  # e.g. a full disk while the pictures are written
         (out / "base_skeleton.png").write_bytes(b"partial")
@@ -142,7 +145,7 @@ def test_a_failure_while_saving_leaves_nothing(checkpoint: Path, tmp_path: Path,
 def test_a_named_preference_of_a_suite_task(checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     args = build_parser().parse_args(["--policy.path=P", "--env.type=seq_push", "--preference=phi2", "--output_dir=O"])
     resolve_named_preference(args)
-    assert args.preference == "(!at_target_a U at_target_b) & F(at_target_a)" and args.syntax == "labels"
+    assert args.preference == "(!at_target_a U at_target_b) & F(at_target_a)" and args.vocabulary == "labels"
     # This checkpoint's skeleton is not stack_cube's: the name resolves, then grounding names the missing label.
     rc = main([f"--policy.path={checkpoint}", "--env.type=stack_cube", "--preference=phi1",
                f"--output_dir={tmp_path / 'phi1'}"])
@@ -164,14 +167,17 @@ def test_task_names_the_suite_task_as_in_eval(checkpoint: Path, tmp_path: Path, 
     assert rc == 1 and "'phi1'" not in captured.err
     # the VLM's task text has its own flag; without it the VLM gets the task's description
     from lerobot_restruct.envs import get_task
-    from lerobot_restruct.steering.cli import _translator
+    from lerobot_restruct.scripts.steer import steer_options_from_args
 
     vlm = ["--vlm.base_url=http://127.0.0.1:9/v1", "--vlm.model=m"]
     args = build_parser().parse_args(["--policy.path=P", "--preference=p", "--output_dir=O", "--task=stack_cube", *vlm])
-    assert _translator(args, True).task == get_task("stack_cube").description
+    assert steer_options_from_args(args).vlm.task == get_task("stack_cube").description
     args = build_parser().parse_args(["--policy.path=P", "--preference=p", "--output_dir=O",
                                       "--task_description=stack the cubes", *vlm])
-    assert args.env_type is None and _translator(args, True).task == "stack the cubes"
+    assert args.env_type is None and steer_options_from_args(args).vlm.task == "stack the cubes"
+    # without an endpoint and with a formula vocabulary no VLM settings are made
+    args = build_parser().parse_args(["--policy.path=P", "--preference=p", "--output_dir=O", "--vocabulary=labels"])
+    assert steer_options_from_args(args).vlm is None
     assert list(tmp_path.iterdir()) == []
 
 
@@ -186,13 +192,13 @@ def test_junction_threshold_flag_reaches_compositional_replay(monkeypatch: pytes
         parse([*base, "--junction_threshold=0"])
     seen: dict = {}
 
-    def fake(policy, preference, **kw):  # records what steer would get, then stops the command
-        seen.update(kw)
+    def fake(policy, preference, options):  # records what steer would get, then stops the command
+        seen.update(vars(options))
         raise KeyboardInterrupt
 
     monkeypatch.setattr(pipeline, "steer_policy_with_result", fake)
     monkeypatch.setattr(RestructPolicy, "from_pretrained", classmethod(lambda cls, path: object()))
-    from lerobot_restruct.steering import cli
+    from lerobot_restruct.scripts import steer as cli
 
     monkeypatch.setattr(cli, "_check_restruct", lambda src: None)
     monkeypatch.setattr(cli, "_check_output_dir", lambda out: None)

@@ -142,11 +142,11 @@ def test_steering_twice_with_the_same_preference_equals_steering_once(task: Task
     steered_any = False
     for preference in task.constraining():
         try:
-            once = task.policy.steer(preference, syntax="labels")
+            once = task.policy.steer(preference, vocabulary="labels")
         except SteeringError:
             continue  # no demonstration satisfies it (or its labels never hold): nothing to steer twice
         steered_any = True
-        twice = once.steer(preference, syntax="labels")
+        twice = once.steer(preference, vocabulary="labels")
         assert _same(twice.skeleton, once.skeleton), (task.name, preference)
         assert torch.equal(task.actions(twice), task.actions(once)), (task.name, preference)
         assert twice.unsteer() is task.policy
@@ -157,7 +157,7 @@ def _accepts(skeleton: Skeleton, *preferences: str) -> bool:
     """Whether steering ``skeleton`` by the preferences one after the other succeeds (skeleton level: fast)."""
     try:
         for preference in preferences:
-            skeleton = steer_skeleton(skeleton, preference, syntax="labels").skeleton
+            skeleton = steer_skeleton(skeleton, preference, vocabulary="labels").skeleton
     except SteeringError:
         return False
     return True

@@ -15,9 +15,10 @@ from policy_helpers import tiny_policy
 
 from lerobot_restruct.modeling_restruct import RestructPolicy
 from lerobot_restruct.skeleton import Skeleton, refine_cluster
-from lerobot_restruct.steering import steer_policy, steer_skeleton
+from lerobot_restruct.steering import SteerOptions, VLMConfig, steer_policy, steer_skeleton
 from lerobot_restruct.steering.errors import GroundingError, PreferenceError, SteeringError, TranslatorError
-from lerobot_restruct.steering.translator import VLMTranslator, pick_representatives
+from lerobot_restruct.steering.translator import VLMTranslator
+from lerobot_restruct.steering.vlm_prompts import pick_representatives
 
 torch.set_num_threads(1)
 
@@ -108,7 +109,7 @@ def test_cluster_formula_in_both_syntaxes() -> None:
     assert a.formula == b.formula and a.dfa == b.dfa
     assert a.skeleton.to_json()["pmm"] == b.skeleton.to_json()["pmm"]
     assert sorted(a.replay_result.accepted) == list(RED)
-    c = steer_skeleton(sk, "G(c2 -> F c3_1)", syntax="clusters", backend="builtin", ltl_syntax="standard")
+    c = steer_skeleton(sk, "G(c2 -> F c3_1)", vocabulary="clusters", backend="builtin", notation="standard")
     assert c.dfa == a.dfa
 
 
@@ -133,9 +134,9 @@ ERRORS = [
     ("F c9", {}, PreferenceError, "unknown proposition"),
     ("F c3 & F red_on_green", {}, PreferenceError, "mixes clusters"),
     ("F yellow_on_green", {}, GroundingError, "no cluster can ground"),
-    ("F purple", {"syntax": "labels"}, GroundingError, "not a task label"),
+    ("F purple", {"vocabulary": "labels"}, GroundingError, "not a task label"),
     ("G !c3", {}, SteeringError, "no representative trajectory satisfies"),
-    ("stack the red cube first", {"syntax": "natural"}, TranslatorError, "no VLM endpoint"),
+    ("stack the red cube first", {"vocabulary": "natural"}, TranslatorError, "no VLM endpoint"),
     ("   ", {}, PreferenceError, "non-empty"),
 ]
 
@@ -167,8 +168,8 @@ def test_steering_restores_the_garbage_collector_state() -> None:
 def test_bad_arguments() -> None:
     with pytest.raises(ValueError, match="replay must be one of"):
         steer_skeleton(make_skeleton(), "F c3", replay="loose")
-    with pytest.raises(ValueError, match="syntax must be one of"):
-        steer_skeleton(make_skeleton(), "F c3", syntax="ltl")
+    with pytest.raises(ValueError, match="vocabulary must be one of"):
+        steer_skeleton(make_skeleton(), "F c3", vocabulary="ltl")
 
 
 def test_natural_language_through_the_vlm() -> None:
@@ -183,7 +184,7 @@ def test_natural_language_through_the_vlm() -> None:
     )
     with ScriptedVLM([split, "F_c3_1"]) as vlm:
         vlm_t = VLMTranslator(base_url=vlm.url, model="m", timeout=5)
-        r = steer_skeleton(sk, "put the red cube on the green pad", syntax="natural", translator=vlm_t)
+        r = steer_skeleton(sk, "put the red cube on the green pad", vocabulary="natural", translator=vlm_t)
     assert r.syntax == "natural" and r.translation.refinement.symbol == "c3"
     assert sorted(r.replay_result.accepted) == list(RED)
     assert "VLM formula: F_c3_1" in r.summary()
@@ -221,6 +222,7 @@ def test_steer_policy_same_weights_new_skeleton_and_unsteer() -> None:
     assert q.skeleton.alphabet.symbols == ["c0", "c1", "c2", "c3_1", "c3_2"]
     assert _episodes_in_actions(q.skeleton) == set(RED)
     assert q.unsteer() is p and p.unsteer() is p
+    assert p.steer_result is None and q.steer_result.formula_text == "F c3_1"  # what steering computed
     # Not registered as a submodule: the steered policy's state has only its own tensors.
     assert q.state_dict().keys() == p.state_dict().keys()
     obs = {"observation.state": torch.tensor(np.array([[0.0, 0.0]], dtype=np.float32))}
@@ -228,6 +230,23 @@ def test_steer_policy_same_weights_new_skeleton_and_unsteer() -> None:
     # Steering a steered policy composes; unsteer still returns the original.
     r = q.steer("G(c2 -> F c3_1)")
     assert r.unsteer() is p and _unchanged(p, snap)
+
+
+def test_steer_options_and_keyword_overrides() -> None:
+    p = _policy(make_skeleton())
+    q = p.steer("F c3", SteerOptions(vocabulary="clusters", replay="none"))
+    assert q.steer_result.syntax == "clusters" and q.steer_result.replay_result.pruned_edges == []
+    r = p.steer("F c3", SteerOptions(vocabulary="clusters", replay="none"), replay="strict")  # a keyword wins
+    assert r.steer_result.replay_result.mode == "strict"
+    with pytest.raises(TypeError, match="'syntax' is now 'vocabulary'; the options .* are vocabulary, notation"):
+        p.steer("F c3", syntax="clusters")
+    with pytest.raises(TypeError, match="unknown steering option 'mode'"):
+        steer_skeleton(make_skeleton(), "F c3", mode="strict")
+    with pytest.raises(TypeError, match="options must be a SteerOptions"):
+        steer_skeleton(make_skeleton(), "F c3", {"replay": "none"})
+    with pytest.raises(ValueError, match="junction_threshold must be a positive number"):
+        SteerOptions(junction_threshold=-1.0)
+    assert SteerOptions(vlm={"base_url": "http://h/v1"}).vlm == VLMConfig(base_url="http://h/v1")
 
 
 @pytest.mark.parametrize(("preference", "kw", "exc", "match"), ERRORS)
@@ -243,7 +262,7 @@ def test_steer_policy_errors_leave_the_policy_unchanged(preference: str, kw: dic
 
 def test_auto_reads_text_as_natural_language_only_when_a_vlm_is_offered() -> None:
     sk = make_skeleton()
-    with pytest.raises(PreferenceError, match="syntax='natural'"):
+    with pytest.raises(PreferenceError, match="vocabulary='natural'"):
         steer_skeleton(sk, "finish the task")
     with ScriptedVLM(["NO", "F_c3"]) as vlm:
         r = steer_skeleton(sk, "finish the task", vlm={"base_url": vlm.url, "model": "m", "timeout": 5})

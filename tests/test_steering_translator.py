@@ -12,13 +12,9 @@ from _scripted_vlm import ScriptedVLM
 from _steering_skeleton import RED, make_skeleton
 
 from lerobot_restruct.steering.errors import SteeringError, TranslatorError
-from lerobot_restruct.steering.translator import (
-    AnswerError,
-    VLMTranslator,
-    parse_refinement_answer,
-    pick_representatives,
-    resolve_cluster,
-)
+from lerobot_restruct.steering.translator import VLMTranslator
+from lerobot_restruct.steering.vlm_answers import AnswerError, parse_refinement_answer, resolve_cluster
+from lerobot_restruct.steering.vlm_prompts import pick_representatives
 
 YES_TEMPLATE = (
     "YES\nCluster: c3\nNumber of sub-clusters: 2\n"

@@ -101,8 +101,8 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
         "Baselines are steered by **reject filtering**, as the paper's "
         "behaviour-cloning baselines: the policy runs unsteered and a rollout counts only if it satisfies the "
         "preference, so their preference SR equals their SRP. ReStruct is steered with "
-        "`lerobot-restruct steer --syntax=labels` (LTLf over the task's labels, grounded to clusters). SR/SRP in %, "
-        "mean over seeds; SRP is judged on the simulator's ground-truth labels.")
+        "`lerobot-restruct steer --vocabulary=labels` (LTLf over the task's labels, grounded to clusters). "
+        "SR/SRP in %, mean over seeds; SRP is judged on the simulator's ground-truth labels.")
     out.append(_provenance(res))
     out.append(
         "Model sizes: ACT " + (" ".join(f"`{a}`" for a in s["act_args"]) or "LeRobot defaults")

@@ -114,7 +114,7 @@ class Benchmark(TrainingStage, TimingStage, PictureStage):
         from tqdm import tqdm
 
         from lerobot_restruct.envs import get_task
-        from lerobot_restruct.steering import cli as steer_cli
+        from lerobot_restruct.scripts import steer as steer_cli
         from lerobot_restruct.steering.errors import SteeringError
 
         jobs = self.steer_jobs()
@@ -142,7 +142,7 @@ class Benchmark(TrainingStage, TimingStage, PictureStage):
                     if target.exists():
                         shutil.rmtree(target)
                     argv = [f"--policy.path={self.ckpt(task, method)}", f"--preference={formula}",
-                            "--syntax=labels", f"--replay={mode}", f"--output_dir={target}"]
+                            "--vocabulary=labels", f"--replay={mode}", f"--output_dir={target}"]
                     t0 = time.perf_counter()
                     try:
                         steer_cli.run(steer_cli.build_parser().parse_args(argv))

@@ -1,7 +1,8 @@
 """``lerobot-restruct``: the project's own commands, next to ``lerobot-train`` and ``lerobot-eval``.
 
-Each subcommand lives in the module of its layer and exposes ``main(argv) -> int``;
-this file only dispatches, importing the module lazily so ``--help`` stays fast.
+Each subcommand is a module of this folder (``scripts/<command>.py``, as LeRobot's ``lerobot/scripts/``)
+exposing ``main(argv) -> int``, its flags and checks; the work itself is library code in its layer. This file
+only dispatches, importing the module lazily so ``--help`` stays fast.
 """
 
 from __future__ import annotations
@@ -14,8 +15,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("lerobot_restruct.demo", "run the main job end to end on the built-in default"),
     "generate": ("lerobot_restruct.envs.generate", "write a LeRobotDataset of scripted demonstrations"),
     "extract": ("lerobot_restruct.skeleton.extract", "extract a skeleton (PMM) from a dataset"),
-    "steer": ("lerobot_restruct.steering.cli", "steer a trained policy with a preference"),
-    "eval": ("lerobot_restruct.evaluate", "evaluate SR and SRP of a policy on a task"),
+    "steer": ("lerobot_restruct.scripts.steer", "steer a trained policy with a preference"),
+    "eval": ("lerobot_restruct.scripts.eval", "evaluate SR and SRP of a policy on a task"),
     "benchmark": ("lerobot_restruct.benchmark.cli", "compare restruct with LeRobot baselines"),
 }
 

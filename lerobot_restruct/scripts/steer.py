@@ -15,6 +15,7 @@ import os
 import re
 import shutil
 import sys
+import typing
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +27,9 @@ from lerobot_restruct.cli_checks import (
     int_at_least,
     temp_sibling,
 )
-
-from .errors import SteeringError
+from lerobot_restruct.literals import literal_values
+from lerobot_restruct.steering.errors import SteeringError
+from lerobot_restruct.steering.options import SteerOptions, VLMConfig
 
 EXAMPLES = """\
 examples:
@@ -39,10 +41,10 @@ examples:
   lerobot-restruct steer --policy.path=P --task=seq_push --preference=phi1 --replay compositional --output_dir=O
 
   # LTLf over clusters, in the paper's VLM syntax, without replay (the "w/o Replay" ablation)
-  lerobot-restruct steer --policy.path=P --preference="G_not_c3" --syntax clusters --replay none --output_dir=O
+  lerobot-restruct steer --policy.path=P --preference="G_not_c3" --vocabulary clusters --replay none --output_dir=O
 
   # natural language, through an OpenAI-compatible VLM endpoint
-  lerobot-restruct steer --policy.path=P --preference="stack the red cube first" --syntax natural \\
+  lerobot-restruct steer --policy.path=P --preference="stack the red cube first" --vocabulary natural \\
       --vlm.base_url=http://localhost:8000/v1 --vlm.model=qwen2.5-vl --output_dir=O
 
 The VLM endpoint, model and key may also come from RESTRUCT_VLM_BASE_URL (or OPENAI_BASE_URL),
@@ -50,6 +52,26 @@ RESTRUCT_VLM_MODEL and RESTRUCT_VLM_API_KEY (or OPENAI_API_KEY).
 """
 
 PROCESSOR_PREFIXES = ("policy_preprocessor", "policy_postprocessor")
+DEFAULTS = SteerOptions()
+VLM_DEFAULTS = VLMConfig()
+
+
+class DeprecatedAlias(argparse.Action):
+    """An old flag name: stores into the new flag's value and prints a one-line note saying the new name."""
+
+    def __init__(self, option_strings: list[str], dest: str, new_flag: str, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, **kwargs)
+        self.new_flag = new_flag
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        print(f"note: {option_string} is deprecated; it is now {self.new_flag}", file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
+def _choices(option: str) -> tuple[str, ...]:
+    """The allowed values of a ``Literal``-typed ``SteerOptions`` field, for its flag's ``choices``."""
+    return literal_values(typing.get_type_hints(SteerOptions)[option])
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -66,34 +88,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preference", required=True, help="the preference (formula or natural language)")
     p.add_argument("--output_dir", required=True, help="new folder for the steered checkpoint (must not exist "
                    "or be empty)")
-    p.add_argument("--syntax", default="auto", choices=["auto", "clusters", "labels", "natural"],
+    vocabulary, notation = _choices("vocabulary"), _choices("notation")
+    p.add_argument("--vocabulary", default=DEFAULTS.vocabulary, choices=vocabulary,
                    help="what the preference's propositions are (auto: clusters or task labels, from the formula)")
-    p.add_argument("--ltl_syntax", default="auto", choices=["auto", "standard", "vlm"],
+    p.add_argument("--syntax", dest="vocabulary", action=DeprecatedAlias, new_flag="--vocabulary", choices=vocabulary,
+                   help="deprecated name of --vocabulary")
+    p.add_argument("--notation", default=DEFAULTS.notation, choices=notation,
                    help="surface syntax of a formula (standard: F G X U ! & |; vlm: F_ G_ not_ _U_ _and_)")
-    p.add_argument("--replay", default="strict", choices=["strict", "compositional", "none"],
+    p.add_argument("--ltl_syntax", dest="notation", action=DeprecatedAlias, new_flag="--notation", choices=notation,
+                   help="deprecated name of --notation")
+    p.add_argument("--replay", default=DEFAULTS.replay, choices=_choices("replay"),
                    help="replay mode; 'none' keeps the base action lists (the paper's w/o Replay ablation)")
-    p.add_argument("--join", default="auto", choices=["auto", "state", "phase"],
+    p.add_argument("--join", default=DEFAULTS.join, choices=_choices("join"),
                    help="compositional replay: join segments at shared skeleton states, at shared observation "
                    "phases, or auto (states if that stitches a plan, else phases)")
-    p.add_argument("--backend", default="builtin", choices=["auto", "spot", "builtin"],
+    p.add_argument("--backend", default=DEFAULTS.backend, choices=_choices("backend"),
                    help="DFA compiler (builtin: the one-hot progression compiler; auto: Spot when installed)")
-    p.add_argument("--threshold", type=float_in(0.0, 1.0, low_open=True), default=0.5,
+    p.add_argument("--threshold", type=float_in(0.0, 1.0, low_open=True), default=DEFAULTS.threshold,
                    help="label grounding majority threshold in (0, 1]")
     p.add_argument("--junction_threshold", type=float_in(0.0, low_open=True), default=None,
                    help="compositional replay: two demonstrated segments join only where their normalised features are "
                         "within this distance (and the gripper state matches); default: the checkpoint's "
                         "junction_threshold; inf joins by skeleton state alone")
-    p.add_argument("--max_refinements", type=int_at_least(0), default=8,
+    p.add_argument("--max_refinements", type=int_at_least(0), default=DEFAULTS.max_refinements,
                    help="label grounding: at most this many extra cluster splits to agree with the labels on the demos")
     p.add_argument("--vlm.base_url", dest="vlm_base_url", default=None, help="OpenAI-compatible endpoint")
     p.add_argument("--vlm.model", dest="vlm_model", default=None, help="VLM model name")
     p.add_argument("--vlm.api_key", dest="vlm_api_key", default=None, help="VLM API key")
-    p.add_argument("--vlm.timeout", dest="vlm_timeout", type=float_in(0.0, low_open=True), default=60.0,
-                   help="seconds per request")
-    p.add_argument("--vlm.max_retries", dest="vlm_max_retries", type=int_at_least(0), default=2,
-                   help="retries after an invalid answer or failed request")
-    p.add_argument("--vlm.images_per_cluster", dest="vlm_images", type=int_at_least(1), default=4,
-                   help="representative images per cluster")
+    p.add_argument("--vlm.timeout", dest="vlm_timeout", type=float_in(0.0, low_open=True),
+                   default=VLM_DEFAULTS.timeout, help="seconds per request")
+    p.add_argument("--vlm.max_retries", dest="vlm_max_retries", type=int_at_least(0),
+                   default=VLM_DEFAULTS.max_retries, help="retries after an invalid answer or failed request")
+    p.add_argument("--vlm.images_per_cluster", dest="vlm_images", type=int_at_least(1),
+                   default=VLM_DEFAULTS.images_per_cluster, help="representative images per cluster")
     p.add_argument("--vlm.dataset_root", dest="vlm_dataset_root", default=None,
                    help="dataset folder to load representative images from (default: the skeleton's provenance)")
     p.add_argument("--task", "--env.type", dest="env_type", default=None,
@@ -166,20 +193,19 @@ def write_pictures(result: Any, out: Path) -> list[str]:
     return written
 
 
-def _translator(args: argparse.Namespace, needed: bool) -> Any:
-    if not needed:
-        return None
-    from .translator import VLMTranslator
-
-    return VLMTranslator(
-        base_url=args.vlm_base_url,
-        model=args.vlm_model,
-        api_key=args.vlm_api_key,
-        timeout=args.vlm_timeout,
-        max_retries=args.vlm_max_retries,
-        images_per_cluster=args.vlm_images,
-        task=args.task_description or _task_text(args.env_type),
-        dataset_root=args.vlm_dataset_root,
+def steer_options_from_args(args: argparse.Namespace) -> SteerOptions:
+    """The command's flags as ``SteerOptions``; the VLM settings only where natural language may be read."""
+    vlm = None
+    if args.vocabulary == "natural" or (args.vocabulary == "auto" and args.vlm_base_url):
+        vlm = VLMConfig(
+            base_url=args.vlm_base_url, model=args.vlm_model, api_key=args.vlm_api_key, timeout=args.vlm_timeout,
+            max_retries=args.vlm_max_retries, images_per_cluster=args.vlm_images,
+            task=args.task_description or _task_text(args.env_type), dataset_root=args.vlm_dataset_root,
+        )
+    return SteerOptions(
+        vocabulary=args.vocabulary, notation=args.notation, replay=args.replay, join=args.join, backend=args.backend,
+        threshold=args.threshold, max_refinements=args.max_refinements, junction_threshold=args.junction_threshold,
+        vlm=vlm,
     )
 
 
@@ -198,7 +224,7 @@ def resolve_named_preference(args: argparse.Namespace) -> None:
     """
     if not args.preference.strip():
         raise UsageError("--preference is empty; give a formula (F(red_on_green)), a named preference with --task "
-                         "(phi1), or a sentence with --syntax natural")
+                         "(phi1), or a sentence with --vocabulary natural")
     if args.env_type is None:
         if re.fullmatch(r"phi\d+", args.preference):
             raise UsageError(f"--preference={args.preference} looks like a named preference, but no --task says "
@@ -220,8 +246,8 @@ def resolve_named_preference(args: argparse.Namespace) -> None:
                          f"preferences are {named}")
     if args.preference in prefs:
         args.preference = prefs[args.preference].formula
-        if args.syntax == "auto":
-            args.syntax = "labels"
+        if args.vocabulary == "auto":
+            args.vocabulary = "labels"
         print(f"preference read as {args.env_type}'s named preference: {args.preference}")
 
 
@@ -233,24 +259,12 @@ def run(args: argparse.Namespace) -> int:
     _check_output_dir(out)
     resolve_named_preference(args)
     src = Path(args.policy_path)
+    options = steer_options_from_args(args)
     from lerobot_restruct.modeling_restruct import RestructPolicy
-
-    from .pipeline import steer_policy_with_result
+    from lerobot_restruct.steering.pipeline import steer_policy_with_result
 
     policy = RestructPolicy.from_pretrained(str(src))
-    steered, result = steer_policy_with_result(
-        policy,
-        args.preference,
-        syntax=args.syntax,
-        replay=args.replay,
-        join=args.join,
-        translator=_translator(args, args.syntax == "natural" or (args.syntax == "auto" and bool(args.vlm_base_url))),
-        backend=args.backend,
-        ltl_syntax=args.ltl_syntax,
-        threshold=args.threshold,
-        max_refinements=args.max_refinements,
-        **({} if args.junction_threshold is None else {"junction_threshold": args.junction_threshold}),
-    )
+    steered, result = steer_policy_with_result(policy, args.preference, options)
     print(result.summary())
     tmp = temp_sibling(out)  # .NAME.tmp-PID: a later run removes it if this one is killed
     try:

@@ -2,10 +2,11 @@
 
 Public API (imported lazily, so ``import lerobot_restruct.steering.errors`` stays light)::
 
-    steer_policy(policy, preference, **kw) -> RestructPolicy
-    steer_skeleton(skeleton, preference, syntax=..., replay=..., translator=..., backend=...) -> SteerResult
+    steer_policy(policy, preference, options=SteerOptions(...), **overrides) -> RestructPolicy
+    steer_skeleton(skeleton, preference, options=SteerOptions(...), translator=None, **overrides) -> SteerResult
+    SteerOptions(vocabulary, notation, replay, join, backend, threshold, ..., vlm=VLMConfig(...))
     ground_labels(formula, skeleton, threshold=0.5) -> (formula, skeleton, GroundingReport)
-    VLMTranslator(base_url, model, api_key, timeout, max_retries, images_per_cluster)
+    VLMTranslator(VLMConfig(base_url, model, api_key, timeout, max_retries, images_per_cluster, ...))
     SteeringError, PreferenceError, GroundingError, TranslatorError
 """
 
@@ -19,12 +20,14 @@ _EXPORTS = {
     "steer_policy_with_result": "pipeline",
     "steer_skeleton": "pipeline",
     "SteerResult": "pipeline",
+    "SteerOptions": "options",
+    "VLMConfig": "options",
     "ground_labels": "grounding",
     "GroundingReport": "grounding",
     "LabelGrounding": "grounding",
     "VLMTranslator": "translator",
     "Translation": "translator",
-    "Refinement": "translator",
+    "Refinement": "vlm_answers",
     "SteeringError": "errors",
     "PreferenceError": "errors",
     "GroundingError": "errors",

@@ -29,16 +29,12 @@ from lerobot_restruct.logic import (
 )
 from lerobot_restruct.skeleton import ReplayResult, Skeleton, SkeletonError, product_without_replay
 from lerobot_restruct.skeleton import replay as replay_skeleton
-from lerobot_restruct.skeleton.replay import DEFAULT_JUNCTION_THRESHOLD, check_junction_threshold
+from lerobot_restruct.skeleton.replay import DEFAULT_JUNCTION_THRESHOLD
 from lerobot_restruct.skeleton.replay import unconstrained as unconstrained_result
 
 from .errors import PreferenceError, SteeringError
 from .grounding import GroundingReport, ground_labels, known_labels
-
-SYNTAXES = ("auto", "clusters", "labels", "natural")
-REPLAY_MODES = ("strict", "compositional", "none")
-JOIN_MODES = ("auto", "state", "phase")
-LTL_SYNTAXES = ("auto", "standard", "vlm")
+from .options import SteerOptions, steer_options
 
 
 @dataclass
@@ -128,30 +124,25 @@ def _describe(item: Any) -> str:
     return str(item)
 
 
-def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
-
-
 def _parse_preference(
-    text: str, syntax: str, skeleton: Skeleton, ltl_syntax: str, labels: list[str] | None = None
+    text: str, vocabulary: str, skeleton: Skeleton, notation: str, labels: list[str] | None = None
 ) -> tuple[Any, str]:
     """Parse ``text`` and decide whether it is over clusters or task labels (``labels``: known_labels)."""
     clusters = list(skeleton.alphabet.symbols)
     labels = known_labels(skeleton) if labels is None else labels
-    if syntax == "clusters":
-        vocabulary = clusters
-    elif syntax == "labels":
-        vocabulary = labels
+    if vocabulary == "clusters":
+        propositions = clusters
+    elif vocabulary == "labels":
+        propositions = labels
     else:
-        vocabulary = clusters + [lab for lab in labels if lab not in clusters]
+        propositions = clusters + [lab for lab in labels if lab not in clusters]
     hint = (
         f"clusters: {', '.join(clusters)}; task labels: {', '.join(labels) or '(none: the skeleton has no labels)'}"
     )
     try:
-        formula = parse(text, syntax=ltl_syntax, alphabet=vocabulary)
+        formula = parse(text, syntax=notation, alphabet=propositions)
     except UnknownPropositionError as e:
-        if syntax == "labels" and labels:
+        if vocabulary == "labels" and labels:
             from .errors import GroundingError
 
             raise GroundingError(
@@ -163,16 +154,16 @@ def _parse_preference(
         raise PreferenceError(
             f"the preference {text!r} is not a valid LTLf formula: {e}. Write it in the standard syntax "
             "(F, G, X, U, !, &, |, ->) or the VLM syntax (F_, G_, not_, _U_, _and_); for a natural-language "
-            "preference pass syntax='natural' (CLI: --syntax natural) with a VLM endpoint"
+            "preference pass vocabulary='natural' (CLI: --vocabulary natural) with a VLM endpoint"
         ) from e
     names = set(atoms(formula))
-    if syntax != "auto":
-        return formula, syntax
+    if vocabulary != "auto":
+        return formula, vocabulary
     in_clusters, in_labels = names & set(clusters), names & set(labels)
     if names and in_clusters == names and in_labels == names:
         raise PreferenceError(
-            f"the propositions {sorted(names)} are both cluster names and task labels; pass syntax='clusters' "
-            "or syntax='labels' to say which"
+            f"the propositions {sorted(names)} are both cluster names and task labels; pass vocabulary='clusters' "
+            "or vocabulary='labels' to say which"
         )
     if in_clusters == names:
         return formula, "clusters"
@@ -204,75 +195,42 @@ def _gc_paused() -> Iterator[None]:
 
 def steer_skeleton(
     skeleton: Skeleton,
-    preference: str,
-    syntax: str = "auto",
-    replay: str = "strict",
+    preference: str | Formula,
+    options: SteerOptions | None = None,
+    *,
     translator: Any = None,
-    backend: str = "builtin",
-    ltl_syntax: str = "auto",
-    threshold: float = 0.5,
-    vlm: dict[str, Any] | None = None,
-    max_refinements: int = 8,
-    join: str = "auto",
-    junction_threshold: float = DEFAULT_JUNCTION_THRESHOLD,
+    **overrides: Any,
 ) -> SteerResult:
     """Steer ``skeleton`` by ``preference``; the given skeleton is never modified.
 
     Args:
         skeleton: the base skeleton.
         preference: LTLf over clusters or task labels (either surface syntax, or a logic AST),
-            or natural language (``syntax="natural"``).
-        syntax: what the preference's propositions are: "clusters", "labels", "natural", or
-            "auto": clusters or labels, from its atoms; natural language only when a
-            translator (or ``vlm``) is given and the text does not parse as a formula.
-        replay: "strict" or "compositional" replay of the representative trajectories, or
-            "none" (the paper's "w/o Replay" ablation: product only, base action lists kept).
-        translator: a ``VLMTranslator`` for natural language (default: one built from ``vlm``,
-            else from the environment variables, see ``VLMTranslator``).
-        backend: DFA compiler backend ("builtin", "spot", or "auto" = Spot when installed). The
-            default is the built-in one-hot compiler: on the suite's grounded formulas it was
-            about 10x faster than Spot (0.1-0.9 ms vs 0.5-12 ms) with the same DFAs, and the
-            logic layer's tests cross-check the two.
-        ltl_syntax: the formula's surface syntax: "auto", "standard" or "vlm".
-        threshold: label-grounding majority threshold (see ``ground_labels``).
-        vlm: keyword arguments of ``VLMTranslator`` (``base_url``, ``model``, ``api_key``, ...).
-        max_refinements: label grounding's extra splits for faithfulness (see ``ground_labels``).
-        join: compositional replay only: where segments are joined, "auto" (shared PMM states if that
-            stitches a plan, else shared observation phases), "state" or "phase" (see ``skeleton.replay``).
-        junction_threshold: compositional replay only: two demonstrated segments join only where the
-            observations at the junction are within this distance (alphabet-normalised features) and the
-            gripper state matches (``skeleton.replay.junction_plan``); ``math.inf`` checks no distance.
-            A preference no plan with valid junctions satisfies raises ``SteeringError``.
+            or natural language (``vocabulary="natural"``).
+        options: the steering settings (``SteerOptions``; its fields say what each does). With
+            ``vocabulary="auto"`` a preference is read as clusters or labels from its atoms, and as
+            natural language only when a translator (or ``options.vlm``) is given and the text does
+            not parse as a formula. The default DFA compiler is the built-in one-hot one: on the
+            suite's grounded formulas it was about 10x faster than Spot with the same DFAs.
+        translator: a ``VLMTranslator`` for natural language (default: one built from ``options.vlm``
+            and the environment variables, see ``VLMTranslator``).
+        overrides: keyword overrides of ``options``' fields (``replay="compositional"``, ...); an
+            unknown name raises ``TypeError``.
 
     Raises:
-        PreferenceError, GroundingError, TranslatorError, SteeringError: see ``errors.py``.
+        PreferenceError, GroundingError, TranslatorError, SteeringError: see ``errors.py``; a
+        compositional preference no plan with valid junctions satisfies raises ``SteeringError``.
+        ValueError: an option has a value outside its range.
     """
+    options = steer_options(options, **overrides)
     with _gc_paused():
-        return _steer_skeleton(
-            skeleton, preference, syntax, replay, translator, backend, ltl_syntax, threshold, vlm,
-            max_refinements, join, junction_threshold,
-        )
+        return _steer_skeleton(skeleton, preference, options, translator)
 
 
 def _steer_skeleton(
-    skeleton: Skeleton,
-    preference: str,
-    syntax: str,
-    replay: str,
-    translator: Any,
-    backend: str,
-    ltl_syntax: str,
-    threshold: float,
-    vlm: dict[str, Any] | None,
-    max_refinements: int,
-    join: str,
-    junction_threshold: float,
+    skeleton: Skeleton, preference: str | Formula, options: SteerOptions, translator: Any
 ) -> SteerResult:
-    _check_choice("syntax", syntax, SYNTAXES)
-    check_junction_threshold(junction_threshold)
-    _check_choice("replay", replay, REPLAY_MODES)
-    _check_choice("ltl_syntax", ltl_syntax, LTL_SYNTAXES)
-    _check_choice("join", join, JOIN_MODES)
+    vocabulary, notation = options.vocabulary, options.notation  # "auto" may resolve to "natural" below
     if isinstance(preference, Formula):  # an AST is printed and read back like any formula text
         preference = to_string(preference)
     if not isinstance(preference, str) or not preference.strip():
@@ -282,48 +240,48 @@ def _steer_skeleton(
     grounding = None
     translation = None
     base = skeleton
-    if syntax == "auto" and (translator is not None or vlm is not None):
+    if vocabulary == "auto" and (translator is not None or options.vlm is not None):
         # A VLM was offered: text that is no formula is read as natural language.
         try:
-            _parse_preference(preference, syntax, skeleton, ltl_syntax)
+            _parse_preference(preference, vocabulary, skeleton, notation)
         except PreferenceError as e:
             if isinstance(e.__cause__, LTLfParseError):
-                syntax = "natural"
-    if syntax == "natural":
+                vocabulary = "natural"
+    if vocabulary == "natural":
         if translator is None:
             from .translator import VLMTranslator
 
-            # From ``vlm`` and the environment; raises TranslatorError if no endpoint is configured.
-            translator = VLMTranslator(**(vlm or {}))
+            # From ``options.vlm`` and the environment; raises TranslatorError if no endpoint is configured.
+            translator = VLMTranslator(options.vlm)
         translation = translator.translate(preference, skeleton)
         formula, base, resolved = translation.formula, translation.skeleton, "natural"
         timings["translate"] = 1e3 * (time.perf_counter() - t0)
     else:
         labels = known_labels(skeleton)
-        formula, resolved = _parse_preference(preference, syntax, skeleton, ltl_syntax, labels)
+        formula, resolved = _parse_preference(preference, vocabulary, skeleton, notation, labels)
         timings["parse"] = 1e3 * (time.perf_counter() - t0)
         if resolved == "labels":
             t1 = time.perf_counter()
             formula, base, grounding = ground_labels(
-                formula, skeleton, threshold=threshold, max_refinements=max_refinements, labels_known=labels
+                formula, skeleton, threshold=options.threshold, max_refinements=options.max_refinements,
+                labels_known=labels,
             )
             timings["ground"] = 1e3 * (time.perf_counter() - t1)
     t1 = time.perf_counter()
     # Every symbol of the alphabet (a formula may name a cluster without a PMM edge) and of the PMM.
     letters = list(base.alphabet.symbols) + [s for s in base.pmm.alphabet if s not in set(base.alphabet.symbols)]
     try:
-        dfa = compile_dfa(formula, letters, backend=backend)
+        dfa = compile_dfa(formula, letters, backend=options.backend)
     except (LTLfParseError, UnknownPropositionError) as e:
         raise PreferenceError(f"the formula {to_string(formula)!r} cannot be compiled over {letters}: {e}") from e
     timings["dfa"] = 1e3 * (time.perf_counter() - t1)
     t1 = time.perf_counter()
     try:
-        if replay == "none":
+        if options.replay == "none":
             result = product_without_replay(base, dfa)
         else:
-            result = replay_skeleton(
-                base, dfa, mode=replay, join=join, junction_threshold=junction_threshold  # type: ignore[arg-type]
-            )
+            junction = DEFAULT_JUNCTION_THRESHOLD if options.junction_threshold is None else options.junction_threshold
+            result = replay_skeleton(base, dfa, mode=options.replay, join=options.join, junction_threshold=junction)
     except SkeletonError as e:
         # A skeleton the product cannot read (e.g. a symbol missing from the DFA's alphabet).
         raise SteeringError(f"the skeleton cannot be steered by {to_string(formula)!r}: {e}") from e
@@ -354,19 +312,9 @@ def _steer_skeleton(
     if isinstance(history, list) and history and isinstance(history[-1], dict):
         history[-1].update(preference=preference, syntax=resolved, formula_over_clusters=to_string(formula))
     timings["total"] = 1e3 * (time.perf_counter() - t0)
-    return SteerResult(
-        skeleton=steered,
-        formula=formula,
-        formula_text=to_string(formula),
-        dfa=dfa,
-        replay_result=result,
-        syntax=resolved,
-        base_skeleton=base,
-        input_skeleton=skeleton,
-        grounding=grounding,
-        translation=translation,
-        timings=timings,
-    )
+    return SteerResult(skeleton=steered, formula=formula, formula_text=to_string(formula), dfa=dfa,
+                       replay_result=result, syntax=resolved, base_skeleton=base, input_skeleton=skeleton,
+                       grounding=grounding, translation=translation, timings=timings)
 
 
 def base_skeleton_of(policy: Any) -> Skeleton:
@@ -392,13 +340,17 @@ def base_skeleton_of(policy: Any) -> Skeleton:
     return Skeleton.from_json(data)
 
 
-def steer_policy_with_result(policy: Any, preference: str, **kw: Any) -> tuple[Any, SteerResult]:
+def steer_policy_with_result(
+    policy: Any, preference: str | Formula, options: SteerOptions | None = None, *, translator: Any = None,
+    **overrides: Any,
+) -> tuple[Any, SteerResult]:
     """``steer_policy`` that also returns the ``SteerResult`` (for the CLI and reports)."""
+    options = steer_options(options, **overrides)
     config_threshold = getattr(getattr(policy, "config", None), "junction_threshold", None)
-    if "junction_threshold" not in kw and config_threshold is not None:
-        kw["junction_threshold"] = config_threshold  # the policy's config sets it unless the caller does
+    if options.junction_threshold is None and config_threshold is not None:
+        options = options.replace(junction_threshold=config_threshold)  # the policy's, unless the caller sets one
     with _gc_paused():  # with_skeleton serialises the skeleton: as allocation-heavy as steering
-        result = steer_skeleton(base_skeleton_of(policy), preference, **kw)
+        result = _steer_skeleton(base_skeleton_of(policy), preference, options, translator)
         # Everything is computed; only now build the new policy (atomicity: nothing above touched the base).
         # with_skeleton deep-copies the config and the parameters and records the base for unsteer().
         try:
@@ -407,15 +359,18 @@ def steer_policy_with_result(policy: Any, preference: str, **kw: Any) -> tuple[A
             raise SteeringError(f"the steered skeleton does not fit the policy: {e}") from e
     if steered is policy or steered.config is policy.config or steered.config.skeleton is policy.config.skeleton:
         raise SteeringError("internal error: with_skeleton must return a new policy with its own config")
-    # __dict__, not setattr: nn.Module would register a policy-valued attribute as a submodule.
-    steered.__dict__["_steer_result"] = result
+    steered._steer_result = result  # read as the policy's steer_result property
     return steered, result
 
 
-def steer_policy(policy: Any, preference: str, **kw: Any) -> Any:
+def steer_policy(
+    policy: Any, preference: str | Formula, options: SteerOptions | None = None, *, translator: Any = None,
+    **overrides: Any,
+) -> Any:
     """A steered copy of ``policy``: bit-identical weights, the steered skeleton.
 
-    Keyword arguments are those of ``steer_skeleton``. The base policy is unchanged, on
-    success and on every error; ``steered.unsteer()`` returns the original policy.
+    ``options`` and keyword ``overrides`` are those of ``steer_skeleton``. The base policy is unchanged,
+    on success and on every error; ``steered.unsteer()`` returns the original policy and
+    ``steered.steer_result`` what steering computed.
     """
-    return steer_policy_with_result(policy, preference, **kw)[0]
+    return steer_policy_with_result(policy, preference, options, translator=translator, **overrides)[0]
