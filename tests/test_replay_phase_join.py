@@ -168,7 +168,7 @@ def test_phase_join_fails_cleanly_when_a_step_was_never_demonstrated() -> None:
 
 
 def test_unknown_join_is_rejected() -> None:
-    with pytest.raises(ValueError, match="replay join 'both'"):
+    with pytest.raises(ValueError, match="replay join must be one of .*; got 'both'"):
         replay(_history_skeleton(), _a_b_c(), mode="compositional", join="both")  # type: ignore[arg-type]
 
 

@@ -317,7 +317,7 @@ def test_unsatisfiable_preference_and_unknown_steps_are_diagnosed() -> None:
 
 
 def test_replay_rejects_unknown_mode() -> None:
-    with pytest.raises(ValueError, match="replay mode 'loose'"):
+    with pytest.raises(ValueError, match="replay mode must be one of .*; got 'loose'"):
         replay(_branching(), _never_c2(), mode="loose")  # type: ignore[arg-type]
 
 

@@ -4,20 +4,11 @@ from .alphabet import NOISE_SYMBOL, Alphabet, cluster_symbol
 from .draw import GraphvizError, cluster_table, dfa_picture, pmm_to_dot, render, skeleton_picture
 from .episodes import behaviour_signature
 from .errors import SteeringError
+from .phase import is_phase_skeleton, phase_name, phase_quotient
 from .pmm import PMM, ActionItem, Edge, SkeletonError, Trajectory, fill_action_lists
 from .product import product, product_state_name, split_product_state
 from .refine import assignment_from_representatives, member_rows, refine_cluster, subcluster_symbol
-from .replay import (
-    JOIN_MODES,
-    REPLAY_MODES,
-    Rejection,
-    ReplayResult,
-    is_phase_skeleton,
-    phase_name,
-    phase_quotient,
-    product_without_replay,
-    replay,
-)
+from .replay import JOIN_MODES, REPLAY_MODES, Rejection, ReplayResult, product_without_replay, replay
 from .skeleton import Skeleton
 
 __all__ = [
@@ -41,9 +32,9 @@ __all__ = [
     "cluster_table",
     "dfa_picture",
     "fill_action_lists",
+    "is_phase_skeleton",
     "member_rows",
     "phase_name",
-    "is_phase_skeleton",
     "phase_quotient",
     "pmm_to_dot",
     "product",

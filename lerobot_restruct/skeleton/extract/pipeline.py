@@ -12,8 +12,8 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ..episodes import EpisodeArrays
+from ..phase import phase_quotient
 from ..pmm import PMM, Edge, SkeletonError, Trajectory, fill_action_lists
-from ..replay import phase_quotient
 from ..skeleton import Skeleton
 from .alphabet_fit import AlphabetFit, fit_alphabet, label_table
 from .config import ExtractionConfig
