@@ -20,7 +20,7 @@ from collections import Counter
 import numpy as np
 from sklearn.cluster import HDBSCAN
 
-from lerobot_restruct.envs.generate import load_episodes
+from lerobot_restruct.skeleton.dataset import load_dataset_episodes
 from lerobot_restruct.skeleton.extract.alphabet_fit import even_subsample
 
 
@@ -41,13 +41,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=0, help="use the first N episodes (0: all)")
     ap.add_argument("--max-points", type=int, default=8000, help="HDBSCAN runs on at most this many frames")
     args = ap.parse_args(argv)
-    eps = load_episodes(args.dataset, with_images=False)
+    eps, _, _ = load_dataset_episodes(args.dataset)
     eps = eps[: args.episodes] if args.episodes else eps
-    raw = np.concatenate([np.concatenate([e.state, e.env_state], 1) for e in eps])
+    raw = np.concatenate([e.observations for e in eps])
     labels = [frozenset(lab) for e in eps for lab in e.labels]
     modes = np.concatenate([e.expert_mode for e in eps])
     z = (raw - raw.mean(0)) / np.maximum(raw.std(0), 1e-6)
-    w = within_episode_weights(z, [len(e.state) for e in eps])
+    w = within_episode_weights(z, [len(e) for e in eps])
     print(f"{args.dataset}: {len(eps)} episodes, {len(z)} frames; within-episode weights {np.round(w, 2).tolist()}")
     sub = even_subsample(len(z), args.max_points)
     mcs = max(10, round(0.035 * len(sub)))

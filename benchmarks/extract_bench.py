@@ -28,8 +28,8 @@ def child(root: str, seed: int, out: str) -> None:
     """Extract in this (fresh) process and write timings, counts and the skeleton path."""
     import tracemalloc
 
+    from lerobot_restruct.skeleton.dataset import load_dataset_episodes
     from lerobot_restruct.skeleton.extract import ExtractionConfig, extract
-    from lerobot_restruct.skeleton.extract.dataset import load_dataset_episodes
 
     rss_imports = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     tracemalloc.start()

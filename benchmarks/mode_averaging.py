@@ -54,22 +54,22 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
 
-    from lerobot_restruct.envs.generate import load_episodes
     from lerobot_restruct.evaluate import load_policy
+    from lerobot_restruct.skeleton.dataset import load_dataset_episodes
 
-    eps = load_episodes(args.dataset, with_images=False)
-    modes = sorted({int(e.expert_mode[0]) for e in eps})
+    eps, _, _ = load_dataset_episodes(args.dataset)
+    modes = sorted({e.mode for e in eps})
     if len(modes) != 2:
         raise SystemExit(f"{args.dataset}: needs demonstrations of exactly two modes, found {modes}")
-    k = min(args.frames, min(len(e.action) for e in eps))
-    acts = {m: np.stack([e.action[:k] for e in eps if int(e.expert_mode[0]) == m]) for m in modes}
+    k = min(args.frames, min(len(e) for e in eps))
+    acts = {m: np.stack([e.actions[:k] for e in eps if e.mode == m]) for m in modes}
     mean_a, mean_b = acts[modes[0]].mean(0), acts[modes[1]].mean(0)
     ok = np.linalg.norm(mean_b - mean_a, axis=1) >= args.min_gap
     frames = np.tile(np.arange(k), len(eps))
-    obs = {"observation.state": np.stack([e.state[:k] for e in eps]).astype(np.float32),
-           "observation.environment_state": np.stack([e.env_state[:k] for e in eps]).astype(np.float32)}
+    obs = {key: np.stack([e.feature(key)[:k] for e in eps]).astype(np.float32)
+           for key in ("observation.state", "observation.environment_state")}
 
-    rows = [("demonstrations (their own actions)", np.concatenate([e.action[:k] for e in eps]))]
+    rows = [("demonstrations (their own actions)", np.concatenate([e.actions[:k] for e in eps]))]
 
     policy, pre, post = load_policy(args.policy_path)
     policy.reset()

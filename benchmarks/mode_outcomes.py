@@ -90,11 +90,12 @@ def main(argv: list[str] | None = None) -> int:
     seeds = [int(s) for s in args.seeds.split(",")]
     coordinate, between = COORDINATES[args.task]
 
-    from lerobot_restruct.envs.generate import load_episodes
     from lerobot_restruct.evaluate import load_policy
+    from lerobot_restruct.skeleton.dataset import load_dataset_episodes
 
-    eps = load_episodes(args.dataset, with_images=False)
-    rows = [("demonstrations (final frames)", np.stack([e.env_state[-1] for e in eps]), np.ones(len(eps), bool), 0.0)]
+    eps, _, _ = load_dataset_episodes(args.dataset)
+    final_env_states = np.stack([e.feature("observation.environment_state")[-1] for e in eps])
+    rows = [("demonstrations (final frames)", final_env_states, np.ones(len(eps), bool), 0.0)]
     t = time.perf_counter()
     states, ok = closed_loop(load_policy(args.policy_path), args.task, args.episodes, seeds, args.batch_size)
     rows.append(("ReStruct", states, ok, time.perf_counter() - t))

@@ -116,20 +116,19 @@ def ensure_dataset(task: str, root: Path, episodes: int, seed: int) -> Path:
 
 def measure(task: str, path: Path, feature: str) -> dict[str, Any]:
     """Extract ``path`` with ``feature_type=feature`` (no labels) and return the row's numbers."""
-    from lerobot_restruct.envs.generate import load_episodes
+    from lerobot_restruct.skeleton.dataset import load_dataset_episodes
     from lerobot_restruct.skeleton.extract import ExtractionConfig, extract
-    from lerobot_restruct.skeleton.extract.dataset import load_dataset_episodes
     from lerobot_restruct.skeleton.extract.features import read_feature_map
 
     ftype, _, enc_input = feature.partition("+")  # "learned+relative": the encoder reads relative features
     config = ExtractionConfig(feature_type=ftype, encoder_input=enc_input or "state").validate()
     fmap = read_feature_map(path) if config.reads_feature_map() else None
-    eps, keys, _ = load_dataset_episodes(path)
-    eps = [dataclasses.replace(e, labels=None) for e in eps]  # no labels reach extraction
+    demos, keys, _ = load_dataset_episodes(path)
+    eps = [dataclasses.replace(e, labels=None) for e in demos]  # no labels reach extraction
     t = time.perf_counter()
     result = extract(eps, config, keys, None, progress=False, feature_map=fmap)
     seconds = time.perf_counter() - t
-    truth = {e.episode_index: e for e in load_episodes(path, with_images=False)}
+    truth = {e.episode_index: e for e in demos}
     labels = [lab for e in eps for lab in truth[e.episode_index].labels]
     frame_modes = np.concatenate([np.full(len(e), truth[e.episode_index].mode) for e in eps])
     stats = cluster_stats(result.fit.symbols, result.fit.alphabet.symbols, labels, frame_modes)

@@ -32,9 +32,10 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from lerobot_restruct.envs import get_task  # noqa: E402
-from lerobot_restruct.envs.generate import generate_dataset, load_episodes  # noqa: E402
+from lerobot_restruct.envs.generate import generate_dataset  # noqa: E402
 from lerobot_restruct.envs.skill_chain import SKILL_LABELS, SKILL_PHASES, SKILLS  # noqa: E402
 from lerobot_restruct.skeleton import SteeringError, split_product_state  # noqa: E402
+from lerobot_restruct.skeleton.dataset import load_dataset_episodes  # noqa: E402
 from lerobot_restruct.skeleton.extract import extract_from_dataset  # noqa: E402
 from lerobot_restruct.skeleton.extract.config import ExtractionConfig  # noqa: E402
 from lerobot_restruct.steering.pipeline import steer_skeleton  # noqa: E402
@@ -122,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.save_skeleton:
         sk.save(args.save_skeleton)
     task = get_task("skill_chain")
-    eps = load_episodes(root, with_images=False)
+    eps, _, _ = load_dataset_episodes(root)
     orders = [onset_order(ep.labels) for ep in eps]
     print(f"dataset {root}: {len(eps)} demos (generated in {t_gen:.0f} s), extraction settings {extraction} "
           f"({t_ext:.0f} s): {len(sk.pmm.states)} states, alphabet {sk.alphabet.symbols}, "

@@ -67,7 +67,7 @@ def suite_skeleton(task: str, episodes: int, cache: Path) -> Skeleton:
 def load_skeleton(path: str) -> Skeleton:
     p = Path(path)
     if p.is_dir():
-        from lerobot_restruct.modeling_restruct import load_skeleton_from_path
+        from lerobot_restruct.policy_skeleton import load_skeleton_from_path
 
         return load_skeleton_from_path(p)
     return Skeleton.load(p)

@@ -35,7 +35,7 @@ def main() -> None:
     task, env = get_task(args.task), make_env(args.task)
     edges = policy.skeleton.pmm.edges
     rec: dict[str, Any] = {}
-    controller, logits = policy._controller, policy._attention_logits
+    controller, logits = policy.controller.forward, policy.controller.attention_logits
 
     def recording_controller(z: torch.Tensor, ctx: Any, edge: torch.Tensor, keep: Any = None) -> Any:
         rec["out"] = controller(z, ctx, edge, keep)
@@ -43,10 +43,10 @@ def main() -> None:
 
     def recording_logits(z: torch.Tensor, phi: torch.Tensor, edge: torch.Tensor, acts: torch.Tensor) -> torch.Tensor:
         out = logits(z, phi, edge, acts)
-        rec["w"] = torch.softmax(out.masked_fill(~policy.list_mask[edge], float("-inf")), -1)
+        rec["w"] = torch.softmax(out.masked_fill(~policy.controller.list_mask[edge], float("-inf")), -1)
         return out
 
-    policy._controller, policy._attention_logits = recording_controller, recording_logits  # type: ignore[method-assign]
+    policy.controller.forward, policy.controller.attention_logits = recording_controller, recording_logits  # type: ignore[method-assign]
     obs, _ = env.reset(seed=args.seed)
     policy.reset()
     for t in range(task.max_episode_steps):
@@ -62,7 +62,7 @@ def main() -> None:
         if args.first <= t <= args.last:
             wmax = "" if w is None else f" wmax={float(w[0].max()):.2f}"
             print(f"t{t:3d} {policy.current_states[0]:14s} ->{edges[e].target:14s} "
-                  f"n={int(policy.list_mask[e].sum()):4d} tcp={np.round(tcp, 3)} act={np.round(action, 2)} "
+                  f"n={int(policy.controller.list_mask[e].sum()):4d} tcp={np.round(tcp, 3)} act={np.round(action, 2)} "
                   f"prt={np.round(a_prt, 2)}{wmax} lo={np.round(lo, 2)} hi={np.round(hi, 2)} "
                   f"{sorted(info['labels'])}")
         if term or trunc or info.get("is_success"):

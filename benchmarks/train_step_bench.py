@@ -27,10 +27,11 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 from tqdm import tqdm
 
+from lerobot_restruct.controller import RestructController
 from lerobot_restruct.modeling_restruct import RestructPolicy
 
 
-def _direct_logits(self: RestructPolicy, z: torch.Tensor, phi: torch.Tensor, edge: torch.Tensor,
+def _direct_logits(self: RestructController, z: torch.Tensor, phi: torch.Tensor, edge: torch.Tensor,
                    acts: torch.Tensor) -> torch.Tensor:
     diff = self.list_features[edge] - z[:, None, :]
     return -(diff * diff * F.softplus(self.metric_raw)).sum(-1) / self.config.attention_temperature
@@ -77,13 +78,13 @@ def main() -> None:
     rows = [("policy (expanded distance)" if cfg.attention_keys == "distance" else "policy", None)]
     if cfg.attention_keys == "distance":
         rows.append(("direct distance (before)", _direct_logits))
-    e, length, dim = policy.list_features.shape
+    e, length, dim = policy.controller.list_features.shape
     print(f"lists: {e} edges x {length} items x {dim} dims; batch {args.batch}; torch threads {args.threads}\n")
     print("| attention | median s/step | mean s/step | steps |")
     print("|---|---|---|---|")
     for name, patch in rows:
         if patch is not None:
-            policy._attention_logits = patch.__get__(policy)  # type: ignore[method-assign]
+            policy.controller.attention_logits = patch.__get__(policy.controller)  # type: ignore[method-assign]
         ts = time_steps(policy, frames, args.batch, args.steps, name)
         print(f"| {name} | {statistics.median(ts):.3f} | {statistics.mean(ts):.3f} | {len(ts)} |")
 

@@ -46,8 +46,8 @@ def main() -> int:
         "world_size": acc.num_processes,
         "extractions": len(calls),
         "skeleton_sha": hashlib.sha256(sk_text.encode()).hexdigest(),
-        "frame_edge_sha": hashlib.sha256(policy.frame_edge.numpy().tobytes()).hexdigest(),
-        "num_edges": policy.num_edges,
+        "frame_edge_sha": hashlib.sha256(policy.controller.frame_edge.numpy().tobytes()).hexdigest(),
+        "num_edges": policy.controller.num_edges,
     }
     (out / f"rank{acc.process_index}.json").write_text(json.dumps(result))
     acc.wait_for_everyone()

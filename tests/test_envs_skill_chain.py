@@ -142,11 +142,12 @@ def test_preferences_are_two_full_orders() -> None:
 
 
 def test_generate_stores_subset_demos(tmp_path) -> None:
-    from lerobot_restruct.envs.generate import generate_dataset, load_episodes
+    from lerobot_restruct.envs.generate import generate_dataset
+    from lerobot_restruct.skeleton.dataset import load_dataset_episodes
 
     spec = get_task("skill_chain")
     root = generate_dataset("skill_chain", 2, tmp_path / "ds", seed=0, modes=["subset"], progress=False)
-    eps = load_episodes(root)
+    eps, _, _ = load_dataset_episodes(root)
     assert len(eps) == 2
     for ep in eps:
         final = ep.labels[-1]

@@ -1,4 +1,4 @@
-"""Task suite core (registry, env API, generate / load_episodes) and the stack_cube and peg_insert tasks."""
+"""Task suite core (registry, env API, generate / reading the dataset back) and the stack_cube and peg_insert tasks."""
 
 from __future__ import annotations
 
@@ -10,9 +10,10 @@ import pytest
 from _task_rollout import assert_rate
 
 from lerobot_restruct.envs import TASKS, get_task, make_env, make_expert
-from lerobot_restruct.envs.generate import generate_dataset, load_episodes, main, mode_schedule
+from lerobot_restruct.envs.generate import generate_dataset, main, mode_schedule
 from lerobot_restruct.envs.preferences import satisfies, skill_chain_progress
 from lerobot_restruct.envs.stack_cube import HALF
+from lerobot_restruct.skeleton.dataset import load_dataset_episodes
 
 MY_TASKS = ["stack_cube", "peg_insert"]
 
@@ -220,11 +221,11 @@ def test_dataset_round_trip_through_lerobot_dataset(tmp_path) -> None:
     assert item["observation.environment_state"].shape == (spec.env_state_dim,)
     assert item["observation.image"].shape == (3, 32, 32)
     assert item["task"] == spec.description
-    eps = load_episodes(root)
+    eps, _, _ = load_dataset_episodes(root, with_images=True)
     assert [e.episode_index for e in eps] == [0, 1, 2, 3] and sum(len(e) for e in eps) == ds.num_frames
     assert sorted(e.mode for e in eps) == [0, 0, 1, 1]
-    np.testing.assert_allclose(eps[0].state[3], ds[3]["observation.state"].numpy(), atol=1e-6)
-    assert eps[0].image.shape == (len(eps[0]), 32, 32, 3)
+    np.testing.assert_allclose(eps[0].feature("observation.state")[3], ds[3]["observation.state"].numpy(), atol=1e-6)
+    assert eps[0].images.shape == (len(eps[0]), 32, 32, 3)
     # Stored labels are the env's: replay episode 0's actions from its seed-free start (the scene is fixed).
     env = make_env("stack_cube")
     _, info = env.reset(seed=0)
@@ -239,10 +240,10 @@ def test_dataset_round_trip_through_lerobot_dataset(tmp_path) -> None:
 def test_generate_is_deterministic_and_refuses_a_non_empty_root(tmp_path, capsys) -> None:
     a = generate_dataset("peg_insert", 2, tmp_path / "a", seed=9, progress=False)
     b = generate_dataset("peg_insert", 2, tmp_path / "b", seed=9, progress=False)
-    ea, eb = load_episodes(a), load_episodes(b)
+    (ea, _, _), (eb, _, _) = load_dataset_episodes(a), load_dataset_episodes(b)
     for x, y in zip(ea, eb, strict=True):
-        np.testing.assert_array_equal(x.action, y.action)
-        np.testing.assert_array_equal(x.env_state, y.env_state)
+        np.testing.assert_array_equal(x.actions, y.actions)
+        np.testing.assert_array_equal(x.observations, y.observations)
         assert x.labels == y.labels
     assert main(["--task", "peg_insert", "--episodes", "1", "--root", str(a)]) == 2
     assert "exists and is not empty" in capsys.readouterr().err

@@ -256,7 +256,7 @@ def test_policy_recomputes_the_skeletons_features_from_raw_observations(extracte
     )
     policy = RestructPolicy(config).eval()
     x = eps[0].observations[:10]
-    z = policy._features({"observation.state": torch.from_numpy(x)}).detach().numpy()
+    z = policy.controller.features({"observation.state": torch.from_numpy(x)}).detach().numpy()
     np.testing.assert_allclose(z, result.fit.z[:10], atol=1e-4)  # what extraction clustered
     # the encoder's weights live in the skeleton only, not in the checkpoint's state dict
     assert not any(k.startswith("feature_transform") for k in policy.state_dict())

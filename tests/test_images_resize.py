@@ -118,7 +118,7 @@ def test_a_checkpoint_trained_on_96px_acts_in_an_env_rendering_120x160(tmp_path:
     ckpt = train_tiny_image_policy(root, out_dir, 4)
 
     policy = RestructPolicy.from_pretrained(ckpt)
-    assert policy.image_keys == ["observation.image"]
+    assert policy.controller.image_keys == ["observation.image"]
     pre = PolicyProcessorPipeline.from_pretrained(ckpt, config_filename="policy_preprocessor.json")
     env = make_env("stack_cube", pixels=True, image_size=(120, 160))
     try:

@@ -18,7 +18,8 @@ import torch
 from policy_helpers import ACTION_DIM, STATE_DIM, make_skeleton, raw_obs
 from policy_helpers import tiny_policy as _policy
 
-from lerobot_restruct.modeling_restruct import RestructPolicy, check_skeleton_fits_dataset
+from lerobot_restruct.modeling_restruct import RestructPolicy
+from lerobot_restruct.policy_skeleton import check_skeleton_fits_dataset
 from lerobot_restruct.skeleton import Skeleton, SkeletonError
 from lerobot_restruct.steering import steer_policy
 from lerobot_restruct.steering.errors import SteeringError

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import math
 import shutil
 from pathlib import Path
@@ -15,8 +16,10 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetad
 from policy_helpers import ACTION_DIM, STATE_DIM, make_skeleton, raw_obs
 
 from lerobot_restruct.configuration_restruct import RestructConfig
-from lerobot_restruct.modeling_restruct import PMMTracker, RestructPolicy, load_skeleton_from_path
+from lerobot_restruct.modeling_restruct import RestructPolicy
+from lerobot_restruct.policy_skeleton import load_skeleton_from_path
 from lerobot_restruct.skeleton import Skeleton, SkeletonError, behaviour_signature
+from lerobot_restruct.skeleton.tracker import PMMTracker
 
 torch.set_num_threads(1)
 
@@ -168,7 +171,7 @@ def test_forward_loss_and_training_edges(toy_dataset: tuple[Path, Skeleton]) -> 
         for t in range(len(tr)):
             key = (tr.states[t], tr.symbols[t], tr.states[t + 1])
             expected.append([e.key for e in sk.pmm.edges].index(key))
-    assert p.frame_edge.tolist() == expected
+    assert p.controller.frame_edge.tolist() == expected
     ds = LeRobotDataset("local/toy", root=root)
     batch = torch.utils.data.default_collate([ds[i] for i in range(len(ds))])
     p.train()
@@ -196,15 +199,15 @@ def test_list_dropout_and_leave_one_out(toy_dataset: tuple[Path, Skeleton], leav
     cfg = _config(sk, list_dropout=0.6, list_leave_one_out=leave_one_out)
     p = RestructPolicy(cfg, dataset_stats=meta.stats, dataset_meta=meta)
     ds = LeRobotDataset("local/toy", root=root)
-    assert p.frame_episode.tolist() == [int(ds[i]["episode_index"]) for i in range(len(ds))]
+    assert p.controller.frame_episode.tolist() == [int(ds[i]["episode_index"]) for i in range(len(ds))]
     idx = torch.arange(len(ds))
-    edge = p.frame_edge[idx]
+    edge = p.controller.frame_edge[idx]
     p.eval()
-    assert p._list_dropout(edge, idx) is None  # inference and steering always see whole lists
+    assert p.controller.list_dropout(edge, idx) is None  # inference and steering always see whole lists
     p.train()
     torch.manual_seed(0)
-    keeps = [p._list_dropout(edge, idx) for _ in range(20)]
-    mask, eps, own_ep = p.list_mask[edge], p.list_episode[edge], p.frame_episode[idx]
+    keeps = [p.controller.list_dropout(edge, idx) for _ in range(20)]
+    mask, eps, own_ep = p.controller.list_mask[edge], p.controller.list_episode[edge], p.controller.frame_episode[idx]
     own = (eps == own_ep[:, None]) & mask
     for keep in keeps:
         assert not (keep & ~mask).any()  # never a padding item
@@ -218,9 +221,9 @@ def test_list_dropout_and_leave_one_out(toy_dataset: tuple[Path, Skeleton], leav
             assert ((keep & own) == own).all()  # the own demo is always kept
     assert torch.stack([(mask & ~k & ~own).sum() for k in keeps]).float().mean() > 0  # others get dropped
     # The clamp range is over the kept items only: within the full list's range.
-    z = p._features({"observation.state": torch.stack([ds[i]["observation.state"] for i in range(len(ds))])})
-    _, _, _, lo, hi = p._controller(z, None, edge, keeps[0])
-    assert (lo >= p.list_min[edge] - 1e-6).all() and (hi <= p.list_max[edge] + 1e-6).all()
+    z = p.controller.features({"observation.state": torch.stack([ds[i]["observation.state"] for i in range(len(ds))])})
+    _, _, _, lo, hi = p.controller(z, None, edge, keeps[0])
+    assert (lo >= p.controller.list_min[edge] - 1e-6).all() and (hi <= p.controller.list_max[edge] + 1e-6).all()
     with pytest.raises(ValueError, match="list_dropout"):
         _config(sk, list_dropout=1.0)
 
@@ -237,22 +240,22 @@ def test_list_same_behaviour_keeps_only_the_own_behaviour(toy_dataset: tuple[Pat
     # The toy dataset has no labels: behaviours come from the skeleton's symbols, episodes 0 and 2 take
     # branch b and episode 1 branch c, so they make two groups.
     p = RestructPolicy(_config(sk, list_same_behaviour=1.0), dataset_stats=meta.stats, dataset_meta=meta)
-    groups = p.episode_group.tolist()
+    groups = p.controller.episode_group.tolist()
     assert groups[0] == groups[2] != groups[1]
-    idx = torch.arange(p.frame_edge.numel())
-    edge = p.frame_edge[idx]
+    idx = torch.arange(p.controller.frame_edge.numel())
+    edge = p.controller.frame_edge[idx]
     p.train()
-    keep = p._list_dropout(edge, idx)
-    mask, eps, own_ep = p.list_mask[edge], p.list_episode[edge], p.frame_episode[idx]
-    item_group = p.episode_group[eps.clamp(min=0)]
-    own_group = p.episode_group[own_ep][:, None]
+    keep = p.controller.list_dropout(edge, idx)
+    mask, eps, own_ep = p.controller.list_mask[edge], p.controller.list_episode[edge], p.controller.frame_episode[idx]
+    item_group = p.controller.episode_group[eps.clamp(min=0)]
+    own_group = p.controller.episode_group[own_ep][:, None]
     assert not (keep & (item_group != own_group)).any()  # no item of another behaviour
     assert (keep == (mask & (item_group == own_group))).all()  # and every item of the own behaviour
     # The shared first edge (all three episodes) is where it matters: its list is cut there.
     shared = mask.sum(1) > keep.sum(1)
     assert shared.any()
     p.eval()
-    assert p._list_dropout(edge, idx) is None
+    assert p.controller.list_dropout(edge, idx) is None
     with pytest.raises(ValueError, match="list_same_behaviour"):
         _config(sk, list_same_behaviour=1.5)
 
@@ -261,14 +264,14 @@ def test_list_same_behaviour_keeps_only_the_own_behaviour(toy_dataset: tuple[Pat
 def test_attention_keys(keys: str) -> None:
     sk = make_skeleton()
     p = _policy(sk, attention_keys=keys)
-    z = p._features(_obs(sk, ["a", "b", "c"]))
+    z = p.controller.features(_obs(sk, ["a", "b", "c"]))
     edge = torch.tensor([0, 1, 3])
     gen = torch.Generator().manual_seed(0)
-    r1, r2 = (torch.randn(p.list_actions.shape, generator=gen) for _ in range(2))
+    r1, r2 = (torch.randn(p.controller.list_actions.shape, generator=gen) for _ in range(2))
 
     def a_prt(actions: torch.Tensor) -> torch.Tensor:
-        p.list_actions.copy_(actions)
-        return p._controller(z, None, edge)[2]
+        p.controller.list_actions.copy_(actions)
+        return p.controller(z, None, edge)[2]
 
     # Keyed on the state only, the attention weights do not depend on the actions, so a_prt is linear
     # in them; with the actions in the keys it is not.
@@ -276,10 +279,10 @@ def test_attention_keys(keys: str) -> None:
     assert linear if keys != "state_action" else not linear
     if keys == "distance":  # a kernel regression: with a sharp metric, a_prt is the nearest item's action
         with torch.no_grad():
-            p.metric_raw.fill_(200.0)
-        j = int(p.list_mask[1].nonzero()[-1])
-        a = p._controller(p.list_features[1, j][None], None, torch.tensor([1]))[2][0]
-        assert torch.allclose(a, p.list_actions[1, j], atol=1e-4)
+            p.controller.metric_raw.fill_(200.0)
+        j = int(p.controller.list_mask[1].nonzero()[-1])
+        a = p.controller(p.controller.list_features[1, j][None], None, torch.tensor([1]))[2][0]
+        assert torch.allclose(a, p.controller.list_actions[1, j], atol=1e-4)
     with pytest.raises(ValueError, match="attention_keys"):
         _config(sk, attention_keys="action")
 
@@ -290,13 +293,14 @@ def test_distance_logits_are_the_weighted_squared_distance(rows: int) -> None:
     p = _policy(sk, attention_keys="distance")
     gen = torch.Generator().manual_seed(1)
     with torch.no_grad():
-        p.metric_raw.copy_(torch.randn(p.metric_raw.shape, generator=gen))
+        p.controller.metric_raw.copy_(torch.randn(p.controller.metric_raw.shape, generator=gen))
     z = torch.randn(rows, p.feature_dim, generator=gen)
-    edge = torch.randint(0, p.num_edges, (rows,), generator=gen)
-    assert (rows < p.num_edges) == (rows == 2)
-    diff = p.list_features[edge] - z[:, None, :]
-    want = -(diff * diff * torch.nn.functional.softplus(p.metric_raw)).sum(-1) / p.config.attention_temperature
-    got = p._attention_logits(z, torch.zeros(rows, 1), edge, p.list_actions[edge])
+    edge = torch.randint(0, p.controller.num_edges, (rows,), generator=gen)
+    assert (rows < p.controller.num_edges) == (rows == 2)
+    diff = p.controller.list_features[edge] - z[:, None, :]
+    weights = torch.nn.functional.softplus(p.controller.metric_raw)
+    want = -(diff * diff * weights).sum(-1) / p.config.attention_temperature
+    got = p.controller.attention_logits(z, torch.zeros(rows, 1), edge, p.controller.list_actions[edge])
     assert torch.allclose(got, want, atol=1e-4)
 
 
@@ -305,10 +309,10 @@ def test_entry_lists_with_loop() -> None:
     own, with_loop = (_policy(sk, entry_lists=mode) for mode in ("own", "with_loop"))
     edges = [e.key for e in sk.pmm.edges]
     entry, loop = edges.index(("q0", "b", "q1")), edges.index(("q1", "b", "q1"))
-    n_entry, n_loop = (int(own.list_mask[i].sum()) for i in (entry, loop))
+    n_entry, n_loop = (int(own.controller.list_mask[i].sum()) for i in (entry, loop))
     # The entry edge q0 -b-> q1 also holds the items of the self-loop q1 -b-> q1 it enters.
-    assert int(with_loop.list_mask[entry].sum()) == n_entry + n_loop
-    assert int(with_loop.list_mask[loop].sum()) == n_loop  # a self-loop keeps its own list
+    assert int(with_loop.controller.list_mask[entry].sum()) == n_entry + n_loop
+    assert int(with_loop.controller.list_mask[loop].sum()) == n_loop  # a self-loop keeps its own list
     with pytest.raises(ValueError, match="entry_lists"):
         _config(sk, entry_lists="both")
 
@@ -399,7 +403,7 @@ def test_with_skeleton_keeps_parameters_bit_identical() -> None:
     assert sd_p.keys() == sd_q.keys()
     for k in sd_p:
         assert torch.equal(sd_p[k], sd_q[k]) and sd_p[k].data_ptr() != sd_q[k].data_ptr(), k
-    assert q.num_edges == 3 and p.num_edges == 5
+    assert q.controller.num_edges == 3 and p.controller.num_edges == 5
     q.select_action(_obs(sk, ["c"]))
     assert q.current_states == ["q0"]  # c is no longer allowed from q0
     assert q.unsteer() is p and p.unsteer() is p
@@ -464,8 +468,38 @@ def test_lerobot_generic_policy_checks() -> None:
     chunk = _policy(sk).predict_action_chunk(_obs(sk, ["b"]))
     assert chunk.shape == (1, 1, ACTION_DIM)
     assert math.isclose(cfg.get_optimizer_preset().lr, cfg.optimizer_lr)
-    with pytest.raises(ValueError, match="n_action_steps"):
-        _config(sk, n_action_steps=2)
+
+
+OLD_CHECKPOINT = Path(__file__).parent / "fixtures" / "restruct_checkpoint_v0"
+
+
+def test_a_checkpoint_saved_before_the_controller_split_acts_the_same(caplog: pytest.LogCaptureFixture) -> None:
+    """The fixture was saved by the code before RestructController: weights without the ``controller.`` prefix,
+    and a config.json with the retired ``n_action_steps`` and ``controller_state_keys`` (at their defaults)."""
+    with caplog.at_level(logging.WARNING, logger="lerobot_restruct.configuration_restruct"):
+        p = RestructPolicy.from_pretrained(OLD_CHECKPOINT)
+    assert "n_action_steps" in caplog.text and "controller_state_keys" in caplog.text
+    assert all(k.startswith("controller.") for k in p.state_dict())
+    obs = np.loadtxt(OLD_CHECKPOINT / "observations.txt", dtype=np.float32)
+    expected = np.loadtxt(OLD_CHECKPOINT / "expected_actions.txt", dtype=np.float32)
+    p.reset()
+    got = np.stack([p.select_action({"observation.state": torch.from_numpy(o)[None]})[0].numpy() for o in obs])
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("name", "value"), [("n_action_steps", 2), ("controller_state_keys", ["observation.environment_state"])]
+)
+def test_a_retired_option_at_another_value_is_refused(tmp_path: Path, name: str, value: object) -> None:
+    from lerobot.configs.policies import PreTrainedConfig
+
+    data = json.loads((OLD_CHECKPOINT / "config.json").read_text())
+    data[name] = value
+    (tmp_path / "config.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=f"retired option {name}=.*retrain the policy without it"):
+        PreTrainedConfig.from_pretrained(tmp_path)
+    with pytest.raises(TypeError, match=name):
+        RestructConfig(**{name: value})
 
 
 TASKS = ["stack_cube", "peg_insert", "seq_push", "skill_chain", "avoid_strip", "can_sorting", "cone_cover"]
@@ -492,118 +526,10 @@ def test_image_inputs_go_through_the_cnn() -> None:
     cfg.input_features["observation.image"] = PolicyFeature(FeatureType.VISUAL, (3, 24, 24))
     torch.manual_seed(0)
     p = RestructPolicy(cfg).eval()
-    assert p.image_keys == ["observation.image"] and hasattr(p, "image_encoder")
+    assert p.controller.image_keys == ["observation.image"] and hasattr(p.controller, "image_encoder")
     obs = _obs(sk, ["b", "c"])
     img = torch.rand(2, 3, 24, 24)
     a1 = p.select_action({**obs, "observation.image": img})
     p.reset()
     a2 = p.select_action({**obs, "observation.image": torch.rand(2, 3, 24, 24)})
     assert a1.shape == (2, ACTION_DIM) and not torch.equal(a1, a2)
-
-
-ENV_DIM = 2
-
-
-@pytest.fixture(scope="module")
-def flag_dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Skeleton]:
-    """Each representative trajectory twice, with the same states: env flag 0 acts at the top of each
-    edge's list range, flag 1 at its bottom. The skeleton's features cannot tell the copies apart."""
-    sk = make_skeleton()
-    root = tmp_path_factory.mktemp("flag") / "ds"
-    ds = LeRobotDataset.create(
-        "local/flag", fps=10, root=root, use_videos=False,
-        features={
-            "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": None},
-            "observation.environment_state": {"dtype": "float32", "shape": (ENV_DIM,), "names": None},
-            "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
-        },
-    )
-    mean, std = np.asarray(sk.alphabet.mean), np.asarray(sk.alphabet.std)
-    keys = [e.key for e in sk.pmm.edges]
-    for flag in (0.0, 1.0):
-        for tr in sk.trajectories:
-            for t in range(len(tr)):
-                edge = sk.pmm.edges[keys.index((tr.states[t], tr.symbols[t], tr.states[t + 1]))]
-                acts = np.asarray([it.action for it in edge.actions])
-                lo, hi = acts.min(0), acts.max(0)
-                action = hi - 0.1 * (hi - lo) if flag == 0.0 else lo + 0.1 * (hi - lo)
-                ds.add_frame({
-                    "observation.state": (np.asarray(tr.features[t]) * std + mean).astype(np.float32),
-                    "observation.environment_state": np.array([flag, 3.0 - 2.0 * flag], np.float32),
-                    "action": action.astype(np.float32), "task": "flag",
-                })
-            ds.save_episode()
-    ds.finalize()
-    return root, sk
-
-
-def _flag_policy(root: Path, sk: Skeleton, keys: list[str]) -> RestructPolicy:
-    meta = LeRobotDatasetMetadata("local/flag", root=root)
-    cfg = _config(sk, controller_state_keys=keys)
-    cfg.input_features["observation.environment_state"] = PolicyFeature(FeatureType.ENV, (ENV_DIM,))
-    torch.manual_seed(0)
-    return RestructPolicy(cfg, dataset_stats=meta.stats, dataset_meta=meta)
-
-
-def _train_mse(p: RestructPolicy, batch: dict[str, torch.Tensor], steps: int = 300) -> float:
-    p.train()
-    opt = torch.optim.Adam(p.parameters(), lr=3e-3)
-    for _ in range(steps):
-        opt.zero_grad()
-        loss, _ = p.forward(batch)
-        loss.backward()
-        opt.step()
-    p.eval()
-    with torch.no_grad():
-        _, info = p.forward(batch)
-    return info["mse"]
-
-
-def test_controller_state_keys_tell_apart_what_the_skeleton_cannot(flag_dataset: tuple[Path, Skeleton]) -> None:
-    root, sk = flag_dataset
-    ds = LeRobotDataset("local/flag", root=root)
-    batch = torch.utils.data.default_collate([ds[i] for i in range(len(ds))])
-    env = "observation.environment_state"
-    with_ctx, without = _flag_policy(root, sk, [env]), _flag_policy(root, sk, [])
-    assert hasattr(with_ctx, "context_encoder") and not hasattr(without, "context_encoder")
-    # The env state is normalised with the dataset's stats (flag 0/1 half the frames each: mean 0.5, std 0.5).
-    torch.testing.assert_close(with_ctx.context_mean, torch.tensor([0.5, 2.0]))
-    torch.testing.assert_close(with_ctx.context_std, torch.tensor([0.5, 1.0]), atol=1e-3, rtol=0)
-    mse_ctx, mse_without = _train_mse(with_ctx, batch), _train_mse(without, batch)
-    # Without the env state the best action is between the two copies' (a floor); with it, each copy's own.
-    assert mse_ctx < 0.25 * mse_without
-    obs = {k: batch[k][:1] for k in ("observation.state", env)}
-    flag = float(obs[env][0, 0])
-    flipped = {**obs, env: torch.tensor([[1.0 - flag, 1.0 + 2.0 * flag]])}
-    with_ctx.reset()
-    a0 = with_ctx.select_action(obs)
-    with_ctx.reset()
-    a1 = with_ctx.select_action(flipped)
-    assert not torch.equal(a0, a1)
-
-
-def test_controller_state_keys_survive_save_load_and_steering(
-    flag_dataset: tuple[Path, Skeleton], tmp_path: Path
-) -> None:
-    root, sk = flag_dataset
-    p = _flag_policy(root, sk, ["observation.environment_state"]).eval()
-    p.save_pretrained(tmp_path / "ckpt")
-    q = RestructPolicy.from_pretrained(tmp_path / "ckpt")
-    torch.testing.assert_close(q.context_mean, p.context_mean, rtol=0, atol=0)
-    torch.testing.assert_close(q.context_std, p.context_std, rtol=0, atol=0)
-    obs = {**_obs(sk, ["b"]), "observation.environment_state": torch.tensor([[1.0, 1.0]])}
-    torch.testing.assert_close(p.select_action(obs), q.select_action(obs), rtol=0, atol=0)
-    r = q.with_skeleton(sk.copy())
-    torch.testing.assert_close(r.context_std, p.context_std, rtol=0, atol=0)
-    with pytest.raises(KeyError, match="controller_state_keys"):
-        r.select_action(_obs(sk, ["b"]))
-
-
-def test_controller_state_keys_errors(flag_dataset: tuple[Path, Skeleton]) -> None:
-    root, sk = flag_dataset
-    with pytest.raises(ValueError, match="twice"):
-        _config(sk, controller_state_keys=["observation.environment_state"] * 2)
-    with pytest.raises(ValueError, match="not inputs of the dataset"):
-        _config(sk, controller_state_keys=["observation.environment_state"]).validate_features()
-    with pytest.raises(ValueError, match="already the skeleton's features"):
-        _flag_policy(root, sk, ["observation.state"])

@@ -17,11 +17,11 @@ import os
 import numpy as np
 import pytest
 
-from lerobot_restruct.modeling_restruct import PMMTracker
 from lerobot_restruct.skeleton import NOISE_SYMBOL, Skeleton
 from lerobot_restruct.skeleton.extract import ExtractionConfig
 from lerobot_restruct.skeleton.extract.alphabet_fit import fit_alphabet
 from lerobot_restruct.skeleton.extract.lstar import determinize, extract_machine
+from lerobot_restruct.skeleton.tracker import PMMTracker
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 

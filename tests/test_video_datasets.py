@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 from policy_helpers import train_tiny_image_policy
 
-from lerobot_restruct.envs.generate import generate_dataset, load_episodes, main
+from lerobot_restruct.envs.generate import generate_dataset, main
 from lerobot_restruct.skeleton import SkeletonError
+from lerobot_restruct.skeleton.dataset import load_dataset_episodes
 from lerobot_restruct.skeleton.extract.config import ExtractionConfig
-from lerobot_restruct.skeleton.extract.dataset import extract_from_dataset, load_dataset_episodes
+from lerobot_restruct.skeleton.extract.dataset import extract_from_dataset
 
 FAST = {"rnn_epochs": 2, "rnn_steps_per_epoch": 8, "seed": 0}
 
@@ -43,18 +44,14 @@ def test_generate_video_writes_mp4_frames_that_decode_like_the_images(datasets: 
     info = json.loads((datasets["video"] / "meta" / "info.json").read_text())
     assert info["features"]["observation.image"]["dtype"] == "video"
     assert list((datasets["video"] / "videos" / "observation.image").rglob("*.mp4"))
-    video, image = load_episodes(datasets["video"]), load_episodes(datasets["image"])
+    (video, _, _), (image, _, _) = (load_dataset_episodes(datasets[k], with_images=True) for k in ("video", "image"))
     assert [len(e) for e in video] == [len(e) for e in image]
     for v, i in zip(video, image, strict=True):
-        assert v.image is not None and v.image.dtype == np.uint8 and v.image.shape == i.image.shape
+        assert v.images is not None and v.images.dtype == np.uint8 and v.images.shape == i.images.shape
         # Lossy video: close to the PNG frames, not equal; a frame off by one step differs far more.
-        assert np.abs(v.image.astype(int) - i.image.astype(int)).mean() < 6.0
-        shifted = np.abs(v.image[1:].astype(int) - i.image[:-1].astype(int)).mean()
-        assert shifted > np.abs(v.image.astype(int) - i.image.astype(int)).mean()
-    # Both readers share one decoder: the extraction reader gives the same frames.
-    eps, _, _ = load_dataset_episodes(datasets["video"], with_images=True)
-    for a, b in zip(eps, video, strict=True):
-        np.testing.assert_array_equal(a.images, b.image)
+        assert np.abs(v.images.astype(int) - i.images.astype(int)).mean() < 6.0
+        shifted = np.abs(v.images[1:].astype(int) - i.images[:-1].astype(int)).mean()
+        assert shifted > np.abs(v.images.astype(int) - i.images.astype(int)).mean()
 
 
 @pytest.mark.gl
@@ -80,7 +77,7 @@ def test_state_extraction_of_a_video_dataset_never_decodes(
     monkeypatch.setattr(av, "open", refuse)
     sk = extract_from_dataset(datasets["video"], config=ExtractionConfig(**FAST), progress=False)
     assert sk.feature_keys == ["observation.state", "observation.environment_state"]
-    assert all(e.image is None for e in load_episodes(datasets["video"], with_images=False))
+    assert all(e.images is None for e in load_dataset_episodes(datasets["video"])[0])
     # The patch is live: asking for the frames does reach the decoder.
     with pytest.raises(SkeletonError, match="could not decode 'observation.image' of episode 0"):
         load_dataset_episodes(datasets["video"], with_images=True)
@@ -107,4 +104,4 @@ def test_lerobot_train_trains_the_controller_on_video_frames(datasets: dict[str,
 
     from lerobot_restruct.modeling_restruct import RestructPolicy
 
-    assert RestructPolicy.from_pretrained(ckpt).image_keys == ["observation.image"]
+    assert RestructPolicy.from_pretrained(ckpt).controller.image_keys == ["observation.image"]

@@ -169,11 +169,11 @@ class TrainingStage(Layout):
     def filtered_episodes(self, task: str, pref: str) -> list[int]:
         """Indices of the demonstrations whose ground-truth label trace satisfies ``pref``."""
         from lerobot_restruct.envs import get_task
-        from lerobot_restruct.envs.generate import load_episodes
         from lerobot_restruct.envs.preferences import satisfies
+        from lerobot_restruct.skeleton.dataset import load_dataset_episodes
 
         formula = get_task(task).preferences[pref].formula
-        eps = load_episodes(self.data_root(task), with_images=False)
+        eps, _, _ = load_dataset_episodes(self.data_root(task))
         return [e.episode_index for e in eps if e.labels and satisfies(formula, e.labels)]
 
     def train_jobs(self) -> list[TrainJob]:

@@ -26,7 +26,6 @@ import shutil
 import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -76,11 +75,6 @@ def labels_to_multihot(labels: Sequence[str] | frozenset[str], names: Sequence[s
     """Multi-hot float32 vector of ``labels`` over ``names``."""
     present = set(labels)
     return np.array([1.0 if n in present else 0.0 for n in names], dtype=np.float32)
-
-
-def multihot_to_labels(vec: np.ndarray, names: Sequence[str]) -> frozenset[str]:
-    """Inverse of :func:`labels_to_multihot`."""
-    return frozenset(n for n, v in zip(names, np.asarray(vec).reshape(-1), strict=True) if v > 0.5)
 
 
 def mode_schedule(
@@ -308,136 +302,6 @@ def generate_dataset(
     if progress and failures:
         print(f"generate {task}: {failures} failed expert attempt(s) were replaced", file=sys.stderr)
     return root
-
-
-@dataclass
-class EpisodeArrays:
-    """One stored demonstration as numpy arrays (what skeleton extraction consumes).
-
-    Attributes:
-        episode_index: the dataset's episode index.
-        frame_index: ``(T,)`` frame index within the episode.
-        state: ``(T, state_dim)`` ``observation.state``.
-        env_state: ``(T, env_state_dim)`` ``observation.environment_state``.
-        action: ``(T, action_dim)``.
-        labels: per-frame ground-truth label sets.
-        expert_mode: ``(T,)`` mode index, or ``None`` if the dataset has none.
-        image: ``(T, H, W, 3)`` uint8, or ``None``.
-    """
-
-    episode_index: int
-    frame_index: np.ndarray
-    state: np.ndarray
-    env_state: np.ndarray
-    action: np.ndarray
-    labels: list[frozenset[str]]
-    expert_mode: np.ndarray | None = None
-    image: np.ndarray | None = None
-
-    def __len__(self) -> int:
-        return len(self.frame_index)
-
-    # Aliases in the shape of ``lerobot_restruct.skeleton.episodes.EpisodeArrays`` (duck typing).
-    @property
-    def observations(self) -> np.ndarray:
-        """``[state, env_state]`` concatenated per step, float32."""
-        return np.concatenate([self.state, self.env_state], axis=1).astype(np.float32)
-
-    @property
-    def actions(self) -> np.ndarray:
-        """Alias of :attr:`action`."""
-        return self.action
-
-    @property
-    def images(self) -> np.ndarray | None:
-        """Alias of :attr:`image`."""
-        return self.image
-
-    @property
-    def mode(self) -> int | None:
-        """The episode's expert mode index (constant over the episode), or ``None``."""
-        return None if self.expert_mode is None or len(self.expert_mode) == 0 else int(self.expert_mode[0])
-
-
-def load_episodes(root: str | Path, repo_id: str | None = None, with_images: bool = True) -> list[EpisodeArrays]:
-    """Read a dataset written by :func:`generate_dataset` into per-episode arrays.
-
-    Reads the parquet files directly (fast; no torch, no decoding beyond images). Camera frames (stored as
-    images or video) are read by ``skeleton.extract.dataset.read_camera_frames``, only with ``with_images``.
-    Label names come from the ``labels`` feature's ``names`` in ``meta/info.json``.
-
-    Args:
-        root: dataset root.
-        repo_id: unused except in error messages (the folder is read as is).
-        with_images: decode ``observation.image`` if present.
-    """
-    import json
-
-    import pyarrow.parquet as pq
-
-    root = Path(root).expanduser()
-    info_path = root / "meta" / "info.json"
-    if not info_path.is_file():
-        raise FileNotFoundError(
-            f"{root} is not a LeRobotDataset (no meta/info.json){f' for {repo_id}' if repo_id else ''}; "
-            "generate one with `lerobot-restruct generate`"
-        )
-    info = json.loads(info_path.read_text())
-    feats = info["features"]
-    for key in ("observation.state", "action"):
-        if key not in feats:
-            raise ValueError(f"{root}: dataset has no {key!r} feature; found {sorted(feats)}")
-    label_names = list(feats["labels"]["names"]) if "labels" in feats else []
-    files = sorted((root / "data").rglob("*.parquet"))
-    if not files:
-        raise FileNotFoundError(f"{root}: no parquet files under data/")
-    table = pq.ParquetDataset(files).read().to_pandas() if len(files) > 1 else pq.read_table(files[0]).to_pandas()
-    table = table.sort_values(["episode_index", "frame_index"], kind="stable")
-
-    def stack(col: str, n: int | None = None) -> np.ndarray:
-        return np.stack(table[col].to_numpy()).astype(np.float32) if col in table else np.zeros((len(table), n or 0))
-
-    state = stack("observation.state")
-    env_state = stack("observation.environment_state", 0)
-    action = stack("action")
-    labels_arr = stack("labels", len(label_names)) if "labels" in table else None
-    modes = np.stack(table["expert_mode"].to_numpy()).reshape(-1).astype(np.int64) if "expert_mode" in table else None
-    images = None
-    if with_images and "observation.image" in feats:
-        from lerobot_restruct.skeleton.extract.dataset import read_camera_frames  # the one camera reader
-
-        dtype = feats["observation.image"]["dtype"]
-        images = read_camera_frames(
-            root,
-            "observation.image",
-            dtype,
-            table["episode_index"].to_numpy(),
-            timestamps=table["timestamp"].to_numpy() if dtype == "video" else None,
-            cells=table["observation.image"].tolist() if dtype == "image" else None,
-        )
-    ep_idx = table["episode_index"].to_numpy()
-    fr_idx = table["frame_index"].to_numpy()
-    out: list[EpisodeArrays] = []
-    for e in np.unique(ep_idx):
-        sel = np.nonzero(ep_idx == e)[0]
-        labels = (
-            [multihot_to_labels(labels_arr[j], label_names) for j in sel]
-            if labels_arr is not None
-            else [frozenset() for _ in sel]
-        )
-        out.append(
-            EpisodeArrays(
-                episode_index=int(e),
-                frame_index=fr_idx[sel].astype(np.int64),
-                state=state[sel],
-                env_state=env_state[sel],
-                action=action[sel],
-                labels=labels,
-                expert_mode=None if modes is None else modes[sel],
-                image=None if images is None else images[sel],
-            )
-        )
-    return out
 
 
 def _parse_modes(items: list[str] | None) -> list[str] | dict[str, float] | None:

@@ -121,8 +121,12 @@ class Alphabet:
             self.std, np.float32
         )
 
-    def _reference(self, allowed: frozenset[str] | None) -> tuple[np.ndarray, np.ndarray]:
-        """Stored features (and their symbol indices) restricted to ``allowed``; cached per set."""
+    def reference(self, allowed: frozenset[str] | None) -> tuple[np.ndarray, np.ndarray]:
+        """The 1-NN reference set for the symbols ``allowed`` (``None``: all): ``(features (N, D), symbol
+        indices (N,))``, the stored features of those symbols, or their centroids when none is stored.
+
+        Cached per set; ``assign`` and ``skeleton.tracker.PMMTracker`` both search it. Treat it as read-only.
+        """
         ref = self._cache.get(allowed)
         if ref is None:
             self.feature_array()
@@ -163,7 +167,7 @@ class Alphabet:
             key = self._by_allowed.get(t)
             if key is None:
                 key = self._by_allowed[t] = frozenset(t)
-        feats, idx = self._reference(key)
+        feats, idx = self.reference(key)
         norms = self._norms.get(key)
         if norms is None:
             norms = self._norms[key] = np.einsum("ij,ij->i", feats, feats)
@@ -172,7 +176,7 @@ class Alphabet:
 
     def assign_many(self, z: np.ndarray, allowed: Iterable[str] | None = None) -> list[str]:
         """``assign`` for each row of ``z`` (same restriction for all rows)."""
-        feats, idx = self._reference(None if allowed is None else frozenset(allowed))
+        feats, idx = self.reference(None if allowed is None else frozenset(allowed))
         z = np.asarray(z, dtype=np.float32).reshape(-1, self.dim)
         d2 = (z * z).sum(1, keepdims=True) - 2 * z @ feats.T + (feats * feats).sum(1)[None, :]
         return [self.symbols[int(i)] for i in idx[d2.argmin(1)]]

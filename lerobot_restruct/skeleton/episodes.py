@@ -1,8 +1,8 @@
 """``EpisodeArrays``: one demonstration as plain arrays, the input of skeleton extraction.
 
-Both readers of demonstrations produce it: ``skeleton.extract.extract_from_dataset``
-(any LeRobotDataset v3) and ``envs.generate.load_episodes`` (our own datasets).
-numpy only, so the skeleton layer does not depend on LeRobot's dataset classes.
+``skeleton.dataset.load_dataset_episodes`` reads them from any LeRobotDataset v3 (ours included);
+tests and synthetic data build them directly. numpy only, so the skeleton layer does not depend on
+LeRobot's dataset classes.
 """
 
 from __future__ import annotations
@@ -26,6 +26,10 @@ class EpisodeArrays:
         frame_index: ``(T,)`` frame index of each step inside the episode.
         labels: per-step sets of ground-truth task labels, or ``None`` if the dataset has none.
         images: ``(T, H, W, 3)`` uint8 camera frames, or ``None`` (only image features need them).
+        index: ``(T,)`` the dataset's global frame index of each step, or ``None`` when not read from one.
+        expert_mode: ``(T,)`` the scripted expert's mode index (our generated datasets), or ``None``.
+        feature_keys: the observation keys concatenated in ``observations``, in order (empty: unknown).
+        feature_dims: the width of each of ``feature_keys`` in ``observations``.
     """
 
     episode_index: int
@@ -34,6 +38,10 @@ class EpisodeArrays:
     frame_index: np.ndarray
     labels: list[frozenset[str]] | None = None
     images: np.ndarray | None = None
+    index: np.ndarray | None = None
+    expert_mode: np.ndarray | None = None
+    feature_keys: tuple[str, ...] = ()
+    feature_dims: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         self.observations = np.asarray(self.observations, dtype=np.float32)
@@ -46,6 +54,21 @@ class EpisodeArrays:
 
     def __len__(self) -> int:
         return len(self.observations)
+
+    def feature(self, key: str) -> np.ndarray:
+        """The ``(T, d)`` columns of ``observations`` that hold the observation ``key``."""
+        if key not in self.feature_keys:
+            raise KeyError(
+                f"episode {self.episode_index} holds the observations {list(self.feature_keys)}, not {key!r}"
+            )
+        i = self.feature_keys.index(key)
+        start = sum(self.feature_dims[:i])
+        return self.observations[:, start : start + self.feature_dims[i]]
+
+    @property
+    def mode(self) -> int | None:
+        """The episode's expert mode index (constant over the episode), or ``None``."""
+        return None if self.expert_mode is None or len(self.expert_mode) == 0 else int(self.expert_mode[0])
 
     def validate(self) -> EpisodeArrays:
         """Check shapes and finiteness; raise ``SkeletonError`` saying what is wrong."""

@@ -12,10 +12,10 @@ from .pipeline import ExtractionResult, extract, extract_skeleton
 
 
 def __getattr__(name: str):  # lazy: reading datasets pulls pandas/pyarrow, the CLI pulls argparse
-    if name in ("extract_from_dataset", "load_dataset_episodes"):
-        from . import dataset
+    if name == "extract_from_dataset":
+        from .dataset import extract_from_dataset
 
-        return getattr(dataset, name)
+        return extract_from_dataset
     if name == "main":
         from .cli import main
 
@@ -29,6 +29,5 @@ __all__ = [
     "extract",
     "extract_from_dataset",
     "extract_skeleton",
-    "load_dataset_episodes",
     "main",
 ]

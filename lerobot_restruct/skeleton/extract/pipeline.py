@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from ..dataset import DEFAULT_STATE_KEYS
 from ..episodes import EpisodeArrays
 from ..phase import phase_quotient
 from ..pmm import PMM, Edge, SkeletonError, Trajectory, fill_action_lists
@@ -21,7 +22,7 @@ from .features import RelativeFeatureMap
 from .lstar import ExtractedMachine, extract_machine
 from .rnn import RNNResult, train_history_rnn
 
-DEFAULT_FEATURE_KEYS = ["observation.state", "observation.environment_state"]
+DEFAULT_FEATURE_KEYS = list(DEFAULT_STATE_KEYS)
 
 
 @dataclass
@@ -48,7 +49,7 @@ class ExtractionResult:
 
 def as_episode_arrays(ep: object) -> EpisodeArrays:
     """``ep`` as an ``EpisodeArrays``: itself, or built from an object with the same attributes
-    (e.g. ``envs.generate.EpisodeArrays``, which exposes ``observations``/``actions``/``images``)."""
+    (``observations``, ``actions``, ``frame_index``, ``episode_index``; ``labels``, ``images`` optional)."""
     if isinstance(ep, EpisodeArrays):
         return ep
     try:
