@@ -14,7 +14,9 @@ from pathlib import Path
 import pytest
 
 from lerobot_restruct import benchmark
-from lerobot_restruct.benchmark import SUITES, main, render_report, replace_section
+from lerobot_restruct.benchmark import SUITES, render_report, replace_section
+from lerobot_restruct.scripts import benchmark as benchmark_command
+from lerobot_restruct.scripts.benchmark import main
 
 TABLES = (
     "### Table 1: Base SR and preference SR/SRP",
@@ -187,8 +189,8 @@ def test_rehearsal_keeps_the_suite_and_shrinks_the_sizes(tmp_path: Path, capsys:
     out = tmp_path / "o"
     assert main(["--suite", "micro", "--rehearse", f"--output_dir={out}"]) == 2
     assert "already has them" in capsys.readouterr().err and not out.exists()
-    args = benchmark.build_parser().parse_args(["--suite", "full", "--rehearse", f"--output_dir={out}"])
-    opts = benchmark.options_from_args(args, ["--suite", "full", "--rehearse"])
+    args = benchmark_command.build_parser().parse_args(["--suite", "full", "--rehearse", f"--output_dir={out}"])
+    opts = benchmark_command.options_from_args(args, ["--suite", "full", "--rehearse"])
     assert opts.suite == r and opts.benchmarks_md is None and opts.images_dir is None
 
 

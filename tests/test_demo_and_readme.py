@@ -106,8 +106,8 @@ def test_demo_summary_names_only_files_that_exist(demo: Path) -> None:
 
 def _fake_demo(root: Path) -> Any:
     """A demo run's outputs, written by hand: phi1's pictures were not drawn (DOT sources instead), phi2's were."""
-    from lerobot_restruct import demo as demo_mod
     from lerobot_restruct.benchmark import Options, write_json
+    from lerobot_restruct.benchmark import demo as demo_mod
 
     run = demo_mod.Demo(Options(suite=demo_mod.demo_suite(tiny=True), output_dir=root))
     ckpt = run.ckpt("stack_cube", "restruct")
@@ -131,7 +131,7 @@ def _fake_demo(root: Path) -> Any:
 
 def test_summary_says_when_pictures_were_skipped(tmp_path: Path) -> None:
     """Drawing failed for phi1: the summary says so and why, names no missing picture, and still lists phi2's."""
-    from lerobot_restruct.demo import summary
+    from lerobot_restruct.benchmark.demo import summary
 
     run = _fake_demo(tmp_path)
     text = summary(run, 1.0)
@@ -148,7 +148,7 @@ def test_steer_stage_records_why_pictures_were_skipped(demo: Path, tmp_path: Pat
     """A real steering whose drawing fails: the run records the reason, and the summary reports it."""
     from lerobot_restruct import skeleton
     from lerobot_restruct.benchmark import Options, read_json
-    from lerobot_restruct.demo import Demo, demo_suite, summary
+    from lerobot_restruct.benchmark.demo import Demo, demo_suite, summary
 
     def no_graphviz(*args: object, **kwargs: object) -> None:
         raise skeleton.GraphvizError("no Graphviz here (test)")

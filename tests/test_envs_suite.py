@@ -10,9 +10,10 @@ import pytest
 from _task_rollout import assert_rate
 
 from lerobot_restruct.envs import TASKS, get_task, make_env, make_expert
-from lerobot_restruct.envs.generate import generate_dataset, main, mode_schedule
+from lerobot_restruct.envs.generate import generate_dataset, mode_schedule
 from lerobot_restruct.envs.preferences import satisfies, skill_chain_progress
 from lerobot_restruct.envs.stack_cube import HALF
+from lerobot_restruct.scripts.generate import main
 from lerobot_restruct.skeleton.dataset import load_dataset_episodes
 
 MY_TASKS = ["stack_cube", "peg_insert"]

@@ -28,14 +28,14 @@ from lerobot.policies.factory import make_pre_post_processors
 
 from lerobot_restruct.configuration_restruct import RestructConfig
 from lerobot_restruct.envs import get_task
-from lerobot_restruct.envs.generate import main as generate_main
 from lerobot_restruct.evaluate import check_policy_fits_task, policy_task_mismatch
 from lerobot_restruct.modeling_restruct import RestructPolicy
 from lerobot_restruct.scripts.eval import main as eval_main
+from lerobot_restruct.scripts.extract import main as extract_main
+from lerobot_restruct.scripts.generate import main as generate_main
 from lerobot_restruct.scripts.lerobot_restruct import main as top_main
 from lerobot_restruct.scripts.steer import main as steer_main
 from lerobot_restruct.skeleton import PMM, Alphabet, Edge, Skeleton, Trajectory, fill_action_lists
-from lerobot_restruct.skeleton.extract.cli import main as extract_main
 
 torch.set_num_threads(1)
 

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from policy_helpers import train_tiny_image_policy
 
-from lerobot_restruct.envs.generate import generate_dataset, main
+from lerobot_restruct.envs.generate import generate_dataset
+from lerobot_restruct.scripts.generate import main
 from lerobot_restruct.skeleton import SkeletonError
 from lerobot_restruct.skeleton.dataset import load_dataset_episodes
 from lerobot_restruct.skeleton.extract.config import ExtractionConfig

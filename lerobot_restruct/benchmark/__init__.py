@@ -31,11 +31,10 @@ or evaluation is reported, its cells show "fail", and the other stages go on (ex
 
 Modules: ``suites`` (the suites and their budgets), ``layout`` (a run's options and folders), ``jobs``
 (the training runs and the children that run them), ``runner`` (the stages, ``Benchmark``), ``timings``,
-``figures``, ``report`` (the Markdown), ``cli`` (``lerobot-restruct benchmark``), ``common`` (small
-helpers). ``lerobot_restruct.demo`` is a small suite of the same runner.
+``figures``, ``report`` (the Markdown), ``common`` (small helpers), ``demo`` (``make demo``: a small suite
+of the same runner). The command, ``lerobot-restruct benchmark``, is ``lerobot_restruct.scripts.benchmark``.
 """
 
-from .cli import EPILOG, build_parser, main, options_from_args
 from .common import (
     default_machine,
     echo,
@@ -73,10 +72,10 @@ from .suites import (
 from .timings import TimingStage
 
 __all__ = [
-    "ACT_SMALL", "BASELINES", "DIFFUSION_SMALL", "EPILOG", "METHOD_NAMES", "MICRO_EXTRACTION", "NO_PRETRAINED_BACKBONE",
+    "ACT_SMALL", "BASELINES", "DIFFUSION_SMALL", "METHOD_NAMES", "MICRO_EXTRACTION", "NO_PRETRAINED_BACKBONE",
     "REHEARSAL", "STAGES", "SUITES", "TUBE_SEED", "Benchmark", "Layout", "Options", "PictureStage", "Suite",
-    "TaskBudget", "TimingStage", "TrainJob", "Trainer", "TrainingStage", "build_parser", "cell", "default_machine",
-    "echo", "git_commit", "judged_srp", "log_tail", "main", "main_reps", "options_from_args", "override", "pct",
+    "TaskBudget", "TimingStage", "TrainJob", "Trainer", "TrainingStage", "cell", "default_machine",
+    "echo", "git_commit", "judged_srp", "log_tail", "main_reps", "override", "pct",
     "perturbed_deviation", "present_pictures", "project_root", "read_json", "reference_trajectory", "rehearsal",
     "render_report", "replace_section", "stale", "suite_flags", "task_budget", "tool", "write_json",
 ]

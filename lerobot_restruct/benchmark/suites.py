@@ -2,7 +2,7 @@
 
 A ``Suite`` is plain data; the stages (``runner.Benchmark``) read everything they do from it. ``SUITES``
 holds the three suites of ``lerobot-restruct benchmark`` (micro, small, full); the demo's suites
-(``lerobot_restruct.demo``) are built from the same type.
+(``lerobot_restruct.benchmark.demo``) are built from the same type.
 """
 
 from __future__ import annotations

@@ -12,12 +12,12 @@ import importlib
 import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("lerobot_restruct.demo", "run the main job end to end on the built-in default"),
-    "generate": ("lerobot_restruct.envs.generate", "write a LeRobotDataset of scripted demonstrations"),
-    "extract": ("lerobot_restruct.skeleton.extract", "extract a skeleton (PMM) from a dataset"),
+    "demo": ("lerobot_restruct.scripts.demo", "run the main job end to end on the built-in default"),
+    "generate": ("lerobot_restruct.scripts.generate", "write a LeRobotDataset of scripted demonstrations"),
+    "extract": ("lerobot_restruct.scripts.extract", "extract a skeleton (PMM) from a dataset"),
     "steer": ("lerobot_restruct.scripts.steer", "steer a trained policy with a preference"),
     "eval": ("lerobot_restruct.scripts.eval", "evaluate SR and SRP of a policy on a task"),
-    "benchmark": ("lerobot_restruct.benchmark.cli", "compare restruct with LeRobot baselines"),
+    "benchmark": ("lerobot_restruct.scripts.benchmark", "compare restruct with LeRobot baselines"),
 }
 
 USAGE = (

@@ -11,15 +11,11 @@ from .config import ExtractionConfig
 from .pipeline import ExtractionResult, extract, extract_skeleton
 
 
-def __getattr__(name: str):  # lazy: reading datasets pulls pandas/pyarrow, the CLI pulls argparse
+def __getattr__(name: str):  # lazy: reading datasets pulls pandas/pyarrow
     if name == "extract_from_dataset":
         from .dataset import extract_from_dataset
 
         return extract_from_dataset
-    if name == "main":
-        from .cli import main
-
-        return main
     raise AttributeError(name)
 
 
@@ -29,5 +25,4 @@ __all__ = [
     "extract",
     "extract_from_dataset",
     "extract_skeleton",
-    "main",
 ]

@@ -1,4 +1,4 @@
-"""``make demo`` / ``lerobot-restruct demo``: the main job, end to end, on the built-in default.
+"""The demo (``make demo``, ``lerobot-restruct demo``): the main job, end to end, on the built-in default.
 
 Stages (each shows its progress, and each is skipped when a previous run already
 produced its output, unless ``--fresh`` is given):
@@ -16,21 +16,14 @@ does the four stages, in the demo's own folder layout, with restruct alone.
 
 from __future__ import annotations
 
-import argparse
-import sys
-import time
 from pathlib import Path
 from typing import Any
 
-from lerobot_restruct.benchmark import Benchmark, Options, Suite, read_json, write_json
 from lerobot_restruct.envs.rendering import offscreen_rendering
 
-EPILOG = """examples:
-  lerobot-restruct demo                      # the full demo (2-core CPU, about 1.5 minutes on a quiet machine)
-  lerobot-restruct demo --tiny               # a smoke run on tiny settings (CI)
-  lerobot-restruct demo --fresh              # start over, ignoring earlier outputs
-  lerobot-restruct demo --output_dir=/tmp/restruct_demo
-"""
+from .common import read_json
+from .runner import Benchmark
+from .suites import Suite
 
 TASK = "stack_cube"
 PREFERENCES = (("phi1", "put the red cube on top"), ("phi2", "put the green cube on top"))
@@ -169,34 +162,3 @@ def summary(demo: Demo, seconds: float) -> str:
     if results.is_file():
         lines.append(f"results:      {results}   ({seconds:.0f} s in all)")
     return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """The command-line entry point; returns the exit status."""
-    p = argparse.ArgumentParser(
-        prog="lerobot-restruct demo",
-        description=(__doc__ or "").split("\n\n")[0],
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--output_dir", default="outputs/demo", help="where everything is written (default outputs/demo)")
-    p.add_argument("--tiny", action="store_true", help="tiny settings for a smoke run (CI)")
-    p.add_argument("--fresh", action="store_true", help="start over instead of reusing earlier outputs")
-    args = p.parse_args(argv)
-    import torch
-
-    t0 = time.perf_counter()
-    # One training run: the lerobot-train executable (no fork server to start and shut down), with this
-    # process's torch threads (all cores unless OMP_NUM_THREADS says otherwise).
-    opts = Options(suite=demo_suite(args.tiny), output_dir=Path(args.output_dir), fresh=args.fresh,
-                   threads=torch.get_num_threads(), launcher="exec", stages=DEMO_STAGES, verbose=True,
-                   command="lerobot-restruct demo")
-    demo = Demo(opts)
-    rc = demo.run()
-    write_json(demo.out / "results.json", demo.rows())
-    print(summary(demo, time.perf_counter() - t0))
-    return rc
-
-
-if __name__ == "__main__":
-    sys.exit(main())

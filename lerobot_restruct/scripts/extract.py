@@ -14,8 +14,8 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
-from ..pmm import SkeletonError
-from .config import ExtractionConfig
+from lerobot_restruct.skeleton.extract.config import ExtractionConfig
+from lerobot_restruct.skeleton.pmm import SkeletonError
 
 
 def _bool(text: str) -> bool:
@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, UsageError) as e:
         print(f"lerobot-restruct extract: error: {e}", file=sys.stderr)
         return 2
-    from .dataset import extract_from_dataset
+    from lerobot_restruct.skeleton.extract.dataset import extract_from_dataset
 
     try:
         skeleton = extract_from_dataset(args.root, args.repo_id, config, episodes, progress=not args.no_progress)
@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     skeleton.save(output)
     print(skeleton.pmm)
     try:
-        from ..draw import cluster_table
+        from lerobot_restruct.skeleton.draw import cluster_table
 
         print(cluster_table(skeleton))
     except ImportError:  # the picture module is optional at this layer
@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{len(skeleton.trajectories)} representative trajectories; wrote {output}"
     )
     if args.picture:
-        from ..draw import GraphvizError, skeleton_picture
+        from lerobot_restruct.skeleton.draw import GraphvizError, skeleton_picture
 
         try:
             print(f"picture: {skeleton_picture(skeleton, args.picture)}")

@@ -1,4 +1,5 @@
-"""``lerobot-restruct benchmark``: the argument parser, its checks, and the entry point."""
+"""``lerobot-restruct benchmark``: the argument parser, its checks, and the entry point (the runner is
+``lerobot_restruct.benchmark``; ``python -m lerobot_restruct.scripts.benchmark`` is the same command)."""
 
 from __future__ import annotations
 
@@ -10,10 +11,10 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from .common import default_machine, project_root
-from .layout import STAGES, Options
-from .runner import Benchmark
-from .suites import SUITES, rehearsal
+from lerobot_restruct.benchmark.common import default_machine, project_root
+from lerobot_restruct.benchmark.layout import STAGES, Options
+from lerobot_restruct.benchmark.runner import Benchmark
+from lerobot_restruct.benchmark.suites import SUITES, rehearsal
 
 EPILOG = """examples:
   lerobot-restruct benchmark --suite small --output_dir=outputs/benchmark/small      # 2 CPU cores, <= 60 min
