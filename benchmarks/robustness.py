@@ -4,7 +4,7 @@ Usage:
     python benchmarks/robustness.py --task stack_cube --work_dir /tmp/stack_grid \
         --demos 50 --gen_seeds 11,23,5 --train_seeds 0,1 [--steps 500] [--episodes 50] [--eval_seeds 0,1,2]
     python benchmarks/robustness.py --task avoid_strip --work_dir /tmp/avoid_grid --demos 100 \
-        --train_args="--policy.extraction.noise_frames=nearest"
+        --train_args="--policy.extraction.alphabet.noise_frames=nearest"
 
 For every number of demonstrations N, generation seed G and training seed S it runs, through the
 project's own commands (each stage is skipped when its output already exists, so a grid can be
@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=None,
                    help="training steps (default: the ready config's; stack_cube 500, the demo's)")
     p.add_argument("--train_args", default="",
-                   help="extra lerobot-train flags, one string, e.g. \"--policy.extraction.deterministic=true\"")
+                   help="extra lerobot-train flags, one string, e.g. \"--policy.extraction.lstar.deterministic=true\"")
     p.add_argument("--steer_args", default="",
                    help="extra lerobot-restruct steer flags, e.g. \"--replay=compositional\"")
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per eval seed")

@@ -6,7 +6,7 @@ Usage:
 
 For each task it generates a dataset (``--episodes`` scripted demonstrations at generation seed
 ``--seed``, kept under ``--root`` and reused when present), extracts a skeleton with each
-``extraction.feature_type`` (``learned+relative``: ``feature_type=learned, encoder_input=relative``;
+``extraction.feature_type`` (``learned+relative``: ``feature_type=learned, encoder.input=relative``;
 default settings otherwise; no labels are given to extraction: the
 episodes' labels are dropped before it runs) and prints one row per (task, feature type):
 
@@ -118,10 +118,11 @@ def measure(task: str, path: Path, feature: str) -> dict[str, Any]:
     """Extract ``path`` with ``feature_type=feature`` (no labels) and return the row's numbers."""
     from lerobot_restruct.skeleton.dataset import load_dataset_episodes
     from lerobot_restruct.skeleton.extract import ExtractionConfig, extract
+    from lerobot_restruct.skeleton.extract.config import EncoderConfig
     from lerobot_restruct.skeleton.extract.features import read_feature_map
 
     ftype, _, enc_input = feature.partition("+")  # "learned+relative": the encoder reads relative features
-    config = ExtractionConfig(feature_type=ftype, encoder_input=enc_input or "state").validate()
+    config = ExtractionConfig(feature_type=ftype, encoder=EncoderConfig(input=enc_input or "state")).validate()
     fmap = read_feature_map(path) if config.reads_feature_map() else None
     demos, keys, _ = load_dataset_episodes(path)
     eps = [dataclasses.replace(e, labels=None) for e in demos]  # no labels reach extraction

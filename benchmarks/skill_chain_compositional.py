@@ -116,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
     t_gen = time.perf_counter() - t0
     # The joins are measured on ENAP's history skeleton (what the table in BENCHMARKS.md shows), whatever
     # state kind the ready config trains with (skill_chain's now trains on the phase skeleton).
-    extraction = {**json.loads(CONFIG.read_text())["policy"]["extraction"], "states": "history"}
+    extraction = json.loads(CONFIG.read_text())["policy"]["extraction"]
+    extraction["lstar"] = {**extraction.get("lstar", {}), "states": "history"}
     t0 = time.perf_counter()
     sk = extract_from_dataset(root, config=ExtractionConfig.from_dict(extraction))
     t_ext = time.perf_counter() - t0

@@ -48,7 +48,8 @@ def suite_skeleton(task: str, episodes: int, cache: Path) -> Skeleton:
     of ``configs/policy/<task>.json``; from the cache when it is there (else extracted, then cached)."""
     settings = task_extraction(task)
     # The state kind is part of the cache key: a phase skeleton is another skeleton of the same demos.
-    kind = "" if settings.get("states", "history") == "history" else f"_{settings['states']}"
+    states = settings.get("lstar", {}).get("states", "history")
+    kind = "" if states == "history" else f"_{states}"
     path = cache / f"{task}_{episodes}{kind}.skeleton.json"
     if path.is_file():
         return Skeleton.load(path)
@@ -58,7 +59,7 @@ def suite_skeleton(task: str, episodes: int, cache: Path) -> Skeleton:
     root = cache / f"{task}_{episodes}_dataset"
     if not (root / "meta" / "info.json").is_file():
         generate_dataset(task, episodes, root, seed=0, progress=False)
-    sk = extract_from_dataset(root, config=ExtractionConfig(**settings), progress=False)
+    sk = extract_from_dataset(root, config=ExtractionConfig.from_dict(settings), progress=False)
     cache.mkdir(parents=True, exist_ok=True)
     sk.save(path)
     return sk

@@ -38,7 +38,7 @@ def main() -> int:
 
     extract_dataset.extract_from_dataset = counting
     cfg = RestructConfig(device="cpu")
-    cfg.extraction.rnn_epochs, cfg.extraction.rnn_steps_per_epoch = 2, 8
+    cfg.extraction.rnn.epochs, cfg.extraction.rnn.steps_per_epoch = 2, 8
     policy = make_policy(cfg, ds_meta=LeRobotDatasetMetadata("local/stack_cube", root=root))
     sk_text = json.dumps(policy.config.skeleton, sort_keys=True)
     result = {

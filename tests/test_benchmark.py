@@ -164,7 +164,7 @@ def test_small_suite_budgets_and_schedule(tmp_path: Path) -> None:
     by_key = {(j.task, j.method): j for j in jobs}
     peg = bench.train_argv(by_key[("peg_insert", "restruct")])
     assert "--steps=2500" in peg and "--policy.entry_lists=with_loop" in peg  # budget and ready config
-    assert "--policy.extraction.representative_min=200" in peg  # every demonstration is representative
+    assert "--policy.extraction.representatives.min_episodes=200" in peg  # every demonstration is representative
     assert "--steps=500" in bench.train_argv(by_key[("stack_cube", "diffusion")])
     order = sorted(jobs, key=bench.estimated_cost, reverse=True)
     rank = {(j.task, j.method): i for i, j in enumerate(order)}

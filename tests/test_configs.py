@@ -40,8 +40,34 @@ def test_flags_give_the_same_policy_config_as_the_file(task: str) -> None:
 
 
 def test_exclude_drops_dotted_keys_and_unknown_tasks_name_the_choices() -> None:
-    flags = policy_flags("peg_insert", exclude=frozenset({"extraction.representative_fraction", "list_dropout"}))
+    flags = policy_flags("peg_insert", exclude=frozenset({"extraction.representatives.fraction", "list_dropout"}))
     assert "--policy.entry_lists=with_loop" in flags and "--policy.extraction.seed=0" in flags
-    assert not any("representative_fraction" in f or "list_dropout" in f for f in flags)
+    assert not any("representatives.fraction" in f or "list_dropout" in f for f in flags)
     with pytest.raises(FileNotFoundError, match="tasks with one: .*stack_cube"):
         ready_config("stack_cub")
+
+
+def test_extraction_groups_round_trip_through_config_json_and_old_flat_files_load(tmp_path: Path) -> None:
+    import json
+
+    from lerobot.configs import PreTrainedConfig
+
+    from lerobot_restruct import RestructConfig
+    from lerobot_restruct.skeleton.extract.config import AlphabetConfig, ExtractionConfig, LStarConfig
+
+    extraction = ExtractionConfig(alphabet=AlphabetConfig(noise_frames="nearest"), lstar=LStarConfig(states="phase"))
+    RestructConfig(extraction=extraction)._save_pretrained(tmp_path)
+    saved = json.loads((tmp_path / "config.json").read_text())["extraction"]
+    assert saved["alphabet"]["noise_frames"] == "nearest" and "noise_frames" not in saved  # groups only
+    assert PreTrainedConfig.from_pretrained(tmp_path).extraction == extraction
+    # A checkpoint saved before the groups (flat extraction keys), with two settings off their defaults.
+    old = json.loads((Path(__file__).parent / "fixtures" / "restruct_checkpoint_v0" / "config.json").read_text())
+    old["extraction"].update(noise_frames="nearest", states="phase")
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    assert PreTrainedConfig.from_pretrained(tmp_path).extraction == extraction
+    # The grouped flags on the command line, as lerobot-train takes them; a bad choice is refused.
+    parsed = draccus.parse(RestructConfig, args=["--extraction.alphabet.noise_frames=nearest",
+                                                 "--extraction.lstar.states=phase"])
+    assert parsed.extraction == extraction
+    with pytest.raises(SystemExit):
+        draccus.parse(RestructConfig, args=["--extraction.alphabet.noise_frames=drop"])

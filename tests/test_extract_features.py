@@ -13,6 +13,7 @@ from lerobot_restruct.envs.registry import RELATIVE_FEATURE_TASKS, get_task, rel
 from lerobot_restruct.skeleton import SkeletonError
 from lerobot_restruct.skeleton.episodes import EpisodeArrays
 from lerobot_restruct.skeleton.extract import ExtractionConfig, extract
+from lerobot_restruct.skeleton.extract.config import EncoderConfig, RNNConfig
 from lerobot_restruct.skeleton.extract.features import (
     RelativeFeatureMap,
     check_map_matches,
@@ -119,26 +120,28 @@ def test_feature_map_file_round_trip_and_clear_errors(tmp_path):
     ("field", "value", "match"),
     [
         ("feature_type", "relativ", "feature_type"),
-        ("encoder_input", "image", "encoder_input"),
-        ("encoder_far_fraction", 1.0, "encoder_far_fraction"),
-        ("encoder_steps", 0, "encoder_steps"),
-        ("encoder_temperature", 0.0, "encoder_temperature"),
-        ("encoder_action_weight", -1.0, "encoder_action_weight"),
+        ("encoder.input", "image", "encoder.input"),
+        ("encoder.far_fraction", 1.0, "encoder.far_fraction"),
+        ("encoder.steps", 0, "encoder.steps"),
+        ("encoder.temperature", 0.0, "encoder.temperature"),
+        ("encoder.action_weight", -1.0, "encoder.action_weight"),
     ],
 )
 def test_config_rejects_bad_encoder_and_feature_settings(field, value, match):
+    group, _, name = field.rpartition(".")
     with pytest.raises(ValueError, match=match):
-        ExtractionConfig(**{field: value}).validate()
+        ExtractionConfig.from_dict({group: {name: value}} if group else {name: value})
 
 
 def test_config_rejects_state_keys_with_a_feature_map_and_zero_encoder_weights():
     with pytest.raises(ValueError, match="state_keys must be empty"):
         ExtractionConfig(feature_type="relative", state_keys="observation.state").validate()
     with pytest.raises(ValueError, match="state_keys must be empty"):
-        ExtractionConfig(feature_type="learned", encoder_input="relative", state_keys="observation.state").validate()
+        ExtractionConfig(feature_type="learned", encoder=EncoderConfig(input="relative"),
+                         state_keys="observation.state").validate()
     ExtractionConfig(feature_type="learned", state_keys="observation.state").validate()  # reads no map: fine
     with pytest.raises(ValueError, match="at least one"):
-        ExtractionConfig(encoder_contrastive_weight=0, encoder_progress_weight=0, encoder_action_weight=0).validate()
+        ExtractionConfig(encoder=EncoderConfig(contrastive_weight=0, progress_weight=0, action_weight=0)).validate()
 
 
 def _phase_episodes(n: int, seed: int) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
@@ -171,7 +174,7 @@ def _same_vs_different_phase(e: np.ndarray, phases: np.ndarray, rng: np.random.G
 
 def test_learned_encoder_puts_one_phase_of_different_scenes_together():
     xs, acts, phases = _phase_episodes(30, seed=1)
-    config = ExtractionConfig(encoder_steps=300, seed=0)
+    config = ExtractionConfig(encoder=EncoderConfig(steps=300), seed=0)
     result = train_state_encoder(xs, acts, config, progress=False)
     ph = np.concatenate(phases)
     rng = np.random.default_rng(0)
@@ -188,10 +191,11 @@ def test_learned_encoder_puts_one_phase_of_different_scenes_together():
 
 def test_learned_encoder_is_deterministic_with_the_seed():
     xs, acts, _ = _phase_episodes(6, seed=2)
-    cfg = ExtractionConfig(encoder_steps=40, seed=3)
+    cfg = ExtractionConfig(encoder=EncoderConfig(steps=40), seed=3)
     a = train_state_encoder(xs, acts, cfg, progress=False).features
     b = train_state_encoder(xs, acts, cfg, progress=False).features
-    c = train_state_encoder(xs, acts, ExtractionConfig(encoder_steps=40, seed=4), progress=False).features
+    other_seed = ExtractionConfig(encoder=EncoderConfig(steps=40), seed=4)
+    c = train_state_encoder(xs, acts, other_seed, progress=False).features
     np.testing.assert_array_equal(a, b)
     assert not np.allclose(a, c)
     with pytest.raises(SkeletonError, match="at least 2 frames"):
@@ -205,7 +209,12 @@ def _episodes(xs: list[np.ndarray], acts: list[np.ndarray]) -> list[EpisodeArray
     ]
 
 
-FAST = {"rnn_epochs": 2, "rnn_steps_per_epoch": 4, "encoder_steps": 30}
+def _fast(feature_type: str, encoder_input: str = "state") -> ExtractionConfig:
+    """A short extraction (2 x 4 RNN steps, 30 encoder steps) of ``feature_type``."""
+    return ExtractionConfig(feature_type=feature_type, rnn=RNNConfig(epochs=2, steps_per_epoch=4),
+                            encoder=EncoderConfig(input=encoder_input, steps=30))
+
+
 # gripper relative to the scene origin: the phases' positions no longer depend on the scene
 ORIGIN_MAP = RelativeFeatureMap(("observation.state",), (4,), (diff("gripper_from_origin", [0, 1], [2, 3]),))
 
@@ -215,9 +224,9 @@ def extracted() -> tuple[list[EpisodeArrays], dict[str, Any]]:
     xs, acts, _ = _phase_episodes(12, seed=3)
     eps = _episodes(xs, acts)
     out = {
-        "relative": extract(eps, ExtractionConfig(feature_type="relative", **FAST), ["observation.state"],
+        "relative": extract(eps, _fast("relative"), ["observation.state"],
                             progress=False, feature_map=ORIGIN_MAP),
-        "learned": extract(eps, ExtractionConfig(feature_type="learned", encoder_input="relative", **FAST),
+        "learned": extract(eps, _fast("learned", "relative"),
                            ["observation.state"], progress=False, feature_map=ORIGIN_MAP),
     }
     return eps, out
@@ -228,13 +237,13 @@ def test_extract_with_relative_and_learned_features_records_how_to_recompute_the
     rel, learned = out["relative"], out["learned"]
     assert rel.skeleton.alphabet.dim == 2
     assert RelativeFeatureMap.from_dict(rel.skeleton.meta["feature_map"]) == ORIGIN_MAP
-    assert learned.skeleton.alphabet.dim == ExtractionConfig().encoder_dim
+    assert learned.skeleton.alphabet.dim == ExtractionConfig().encoder.dim
     assert learned.skeleton.meta["state_encoder"]["in_dim"] == 2
     with pytest.raises(SkeletonError, match="needs a relative-feature map"):
-        extract(eps, ExtractionConfig(feature_type="relative", **FAST), progress=False)
+        extract(eps, _fast("relative"), progress=False)
     bad = RelativeFeatureMap(("observation.state",), (5,), (keep("k", [4]),))
     with pytest.raises(SkeletonError, match="reads 5 values"):
-        extract(eps, ExtractionConfig(feature_type="relative", **FAST), progress=False, feature_map=bad)
+        extract(eps, _fast("relative"), progress=False, feature_map=bad)
 
 
 @pytest.mark.parametrize("kind", ["relative", "learned"])
@@ -269,9 +278,9 @@ def test_generated_dataset_carries_its_map_and_extracts_relative_features(tmp_pa
 
     root = generate_dataset("stack_cube", 4, tmp_path / "ds", seed=1, progress=False)
     assert read_feature_map(root) == relative_feature_map("stack_cube")
-    sk = extract_from_dataset(root, config=ExtractionConfig(feature_type="relative", **FAST), progress=False)
+    sk = extract_from_dataset(root, config=_fast("relative"), progress=False)
     assert sk.alphabet.dim == relative_feature_map("stack_cube").dim
     assert sk.feature_keys == ["observation.state", "observation.environment_state"]
     feature_map_path(root).unlink()  # a dataset from before the map: a clear error, not a crash
     with pytest.raises(SkeletonError, match="write_relative_feature_map"):
-        extract_from_dataset(root, config=ExtractionConfig(feature_type="relative", **FAST), progress=False)
+        extract_from_dataset(root, config=_fast("relative"), progress=False)

@@ -9,6 +9,7 @@ import numpy as np
 from lerobot_restruct.skeleton import Skeleton
 from lerobot_restruct.skeleton.episodes import EpisodeArrays
 from lerobot_restruct.skeleton.extract import ExtractionConfig, extract
+from lerobot_restruct.skeleton.extract.config import ImageConfig, RNNConfig
 from lerobot_restruct.skeleton.extract.image_encoder import load_image_featurizer
 from restruct_dev.synthetic import generate_episodes, two_branch_machine
 
@@ -32,11 +33,11 @@ def _with_images(episodes: list[EpisodeArrays], seed: int = 0) -> list[EpisodeAr
 
 def test_image_features_cluster_by_phase_and_are_reproducible():
     episodes = _with_images(generate_episodes(two_branch_machine(), 16, seed=1))
-    cfg = ExtractionConfig(feature_type="image", image_size=32, image_epochs=3, rnn_epochs=2, seed=0)
+    cfg = ExtractionConfig(feature_type="image", image=ImageConfig(size=32, epochs=3), rnn=RNNConfig(epochs=2), seed=0)
     res = extract(episodes, cfg, progress=False)
     sk = Skeleton.from_json(json.dumps(res.skeleton.to_json()))
     assert sk.feature_keys == ["observation.image"]
-    assert sk.alphabet.dim == cfg.image_pca_dims
+    assert sk.alphabet.dim == cfg.image.pca_dims
     # Each ground-truth symbol's frames fall into clusters that hold (almost) only that symbol.
     pure = {s: max(row.values()) for s, row in sk.label_table.items() if s != "noise"}
     assert len(pure) >= 4 and min(pure.values()) > 0.9, sk.label_table

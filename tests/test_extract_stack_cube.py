@@ -96,7 +96,7 @@ def test_cli_writes_a_skeleton(dataset, tmp_path, capsys):
     out = tmp_path / "cli.json"
     rc = main(
         [f"--dataset.root={dataset}", f"--output={out}", "--seed=2", "--no-progress",
-         "--extraction.rnn_epochs=1", "--episodes=0,1,2,3,4,5,6,7,8,9,10,11"]
+         "--extraction.rnn.epochs=1", "--episodes=0,1,2,3,4,5,6,7,8,9,10,11"]
     )
     assert rc == 0
     sk = Skeleton.load(out)

@@ -10,6 +10,7 @@ import pytest
 
 from lerobot_restruct.skeleton import Skeleton, phase_quotient
 from lerobot_restruct.skeleton.extract import ExtractionConfig, extract, extract_skeleton
+from lerobot_restruct.skeleton.extract.config import LStarConfig, RNNConfig
 from lerobot_restruct.skeleton.extract.structure import branching, isomorphic, minimize_structure
 from restruct_dev.synthetic import generate_episodes, two_branch_machine
 
@@ -89,7 +90,7 @@ def test_assign_respects_allowed_symbols(result):
 def test_deterministic_for_a_seed():
     machine = two_branch_machine()
     episodes = generate_episodes(machine, 20, seed=5)
-    cfg = ExtractionConfig(seed=1, rnn_epochs=2)
+    cfg = ExtractionConfig(seed=1, rnn=RNNConfig(epochs=2))
     a = extract_skeleton(episodes, cfg, progress=False).to_json()
     b = extract_skeleton(episodes, cfg, progress=False).to_json()
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
@@ -100,7 +101,7 @@ def test_output_aware_states_matter():
     structure is lost: the recovery above is not automatic."""
     machine = two_branch_machine()
     episodes = generate_episodes(machine, 30, seed=0)
-    cfg = ExtractionConfig(seed=0, action_consistent_states=False, rnn_epochs=4)
+    cfg = ExtractionConfig(seed=0, lstar=LStarConfig(action_consistent_states=False), rnn=RNNConfig(epochs=4))
     sk = extract_skeleton(episodes, cfg, progress=False)
     assert len(minimize_structure(sk.pmm).states) < 8
 
@@ -112,7 +113,8 @@ def test_dataset_recorded_mode_after_mode_still_branches():
     episodes = generate_episodes(machine, 30, seed=2)
     first_exit = [next(lab for lab in ep.labels if lab != frozenset({"sym:a"})) for ep in episodes]
     order = sorted(range(30), key=lambda i: sorted(first_exit[i]))
-    sk = extract_skeleton([episodes[i] for i in order], ExtractionConfig(seed=0, rnn_epochs=4), progress=False)
+    cfg = ExtractionConfig(seed=0, rnn=RNNConfig(epochs=4))
+    sk = extract_skeleton([episodes[i] for i in order], cfg, progress=False)
     mapping = _symbol_map(sk)
     br = {mapping[s]: t for s, t in branching(sk.pmm).items()}
     assert sorted(br) == ["b", "c"] and br["b"] != br["c"], str(sk.pmm)
@@ -121,12 +123,13 @@ def test_dataset_recorded_mode_after_mode_still_branches():
 def test_phase_states_are_the_phase_quotient_of_the_history_skeleton(result):
     _, episodes, res = result
     seed = res.skeleton.meta["seed"]
-    phase = extract_skeleton(episodes, ExtractionConfig(seed=seed, states="phase"), progress=False)
+    phase = extract_skeleton(episodes, ExtractionConfig(seed=seed, lstar=LStarConfig(states="phase")), progress=False)
     expected = phase_quotient(res.skeleton)
     got, want = phase.to_json(), expected.to_json()
-    assert got["meta"].pop("config") == {**want["meta"].pop("config"), "states": "phase"}
+    want_config = want["meta"].pop("config")
+    assert got["meta"].pop("config") == {**want_config, "lstar": {**want_config["lstar"], "states": "phase"}}
     assert got == want  # the same skeleton apart from the recorded setting
     # One state per observation phase (plus the start), never more than the history skeleton has.
     assert set(phase.pmm.states) <= {"start", *(f"in_{s}" for s in phase.alphabet.symbols)}
     assert phase.meta["phase_quotient"]["base_states"] == len(res.skeleton.pmm.states)
-    assert phase.meta["config"]["states"] == "phase"
+    assert phase.meta["config"]["lstar"]["states"] == "phase"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,16 +17,18 @@ from lerobot_restruct.skeleton.extract.alphabet_fit import (
     label_table,
     stratified_subsample,
 )
+from lerobot_restruct.skeleton.extract.config import FLAT_KEYS, RepresentativesConfig, nest_flat_keys
 from lerobot_restruct.skeleton.extract.pipeline import choose_representatives
 from lerobot_restruct.skeleton.extract.structure import branching, isomorphic, minimize_structure
 
 
 def test_config_defaults_are_enaps_and_json_able():
     c = ExtractionConfig()
-    assert (c.min_cluster_size_fraction, c.min_cluster_size_floor, c.min_samples_fraction) == (0.035, 10, 0.25)
-    assert (c.cluster_selection_epsilon, c.cosine_threshold, c.action_tolerance) == (0.05, 0.6, 0.3)
-    assert (c.rnn_embedding_dim, c.rnn_hidden_dim, c.contrastive_margin, c.rnn_batch_size) == (16, 64, 0.5, 512)
-    assert c.representative_min >= 10 and c.max_stored_features == 5000
+    a = c.alphabet
+    assert (a.min_cluster_size_fraction, a.min_cluster_size_floor, a.min_samples_fraction) == (0.035, 10, 0.25)
+    assert (a.cluster_selection_epsilon, c.lstar.cosine_threshold, c.lstar.action_tolerance) == (0.05, 0.6, 0.3)
+    assert (c.rnn.embedding_dim, c.rnn.hidden_dim, c.rnn.contrastive_margin, c.rnn.batch_size) == (16, 64, 0.5, 512)
+    assert c.representatives.min_episodes >= 10 and a.max_stored_features == 5000
     d = json.loads(json.dumps(c.to_dict()))
     assert ExtractionConfig.from_dict(d) == c
 
@@ -34,18 +37,49 @@ def test_config_defaults_are_enaps_and_json_able():
     ("field", "value", "match"),
     [
         ("feature_type", "depth", "feature_type"),
-        ("representative_fraction", 0.0, "representative_fraction"),
-        ("rnn_hidden_dim", 0, "rnn_hidden_dim"),
-        ("cosine_threshold", 1.5, "cosine_threshold"),
-        ("action_tolerance", -1.0, "action_tolerance"),
-        ("states", "quotient", "extraction.states must be one of"),
+        ("representatives.fraction", 0.0, "representatives.fraction"),
+        ("rnn.hidden_dim", 0, "rnn.hidden_dim"),
+        ("lstar.cosine_threshold", 1.5, "cosine_threshold"),
+        ("lstar.action_tolerance", -1.0, "action_tolerance"),
+        ("lstar.states", "quotient", "extraction.lstar.states must be one of"),
     ],
 )
 def test_config_rejects_bad_values(field, value, match):
+    group, _, name = field.rpartition(".")
     with pytest.raises(ValueError, match=match):
-        ExtractionConfig(**{field: value}).validate()
+        ExtractionConfig.from_dict({group: {name: value}} if group else {name: value})
     with pytest.raises(ValueError, match="unknown extraction settings"):
         ExtractionConfig.from_dict({"tau": 0.6})
+
+
+def test_old_flat_settings_load_into_their_groups():
+    """Skeletons, checkpoints and configs written before the groups hold flat keys (``rnn_epochs``)."""
+    flat = {"feature_type": "state", "noise_frames": "nearest", "deterministic": True, "rnn_epochs": 3,
+            "representative_min": 7, "image_pca_dims": 0, "encoder_input": "relative", "seed": 2}
+    c = ExtractionConfig.from_dict(flat)
+    assert (c.alphabet.noise_frames, c.lstar.deterministic, c.rnn.epochs) == ("nearest", True, 3)
+    assert (c.representatives.min_episodes, c.image.pca_dims, c.encoder.input, c.seed) == (7, 0, "relative", 2)
+    assert ExtractionConfig.from_dict(c.to_dict()) == c
+    # A checkpoint saved before the groups: its whole flat default set reads back as today's defaults.
+    saved = json.loads((Path(__file__).parent / "fixtures" / "restruct_checkpoint_v0" / "config.json").read_text())
+    assert set(FLAT_KEYS) <= set(saved["extraction"])
+    assert ExtractionConfig.from_dict(saved["extraction"]) == ExtractionConfig()
+    # Flat and grouped keys mix (a ready config's groups, then a flat override).
+    assert nest_flat_keys({"lstar": {"states": "phase"}, "deterministic": True}) == {
+        "lstar": {"states": "phase", "deterministic": True}}
+    with pytest.raises(ValueError, match=r"unknown extraction settings \['tau'\] in extraction.lstar"):
+        ExtractionConfig.from_dict({"lstar": {"tau": 0.6}})
+
+
+def test_extract_cli_takes_grouped_and_old_flat_flags():
+    from lerobot_restruct.scripts.extract import _nested, build_parser
+
+    argv = ["--dataset.root=d", "--output=o", "--extraction.alphabet.noise_frames=nearest", "--extraction.rnn_epochs=2",
+            "--extraction.lstar.deterministic=true"]
+    args = vars(build_parser().parse_args(argv))
+    overrides = {k[2:]: v for k, v in args.items() if k.startswith("x_") and v is not None}
+    c = ExtractionConfig.from_dict(_nested(overrides))
+    assert (c.alphabet.noise_frames, c.rnn.epochs, c.lstar.deterministic) == ("nearest", 2, True)
 
 
 def test_hdbscan_parameters_follow_enap():
@@ -115,7 +149,7 @@ def test_episode_checks_name_the_problem():
 
 
 def test_representatives_fraction_and_minimum():
-    c = ExtractionConfig(representative_fraction=0.1, representative_min=10)
+    c = ExtractionConfig(representatives=RepresentativesConfig(fraction=0.1, min_episodes=10))
     assert len(choose_representatives(30, c)) == 10
     assert len(choose_representatives(500, c)) == 50
     assert choose_representatives(5, c) == [0, 1, 2, 3, 4]

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 BIN = Path(sys.executable).parent
-EXTRACT_FAST = ["--policy.extraction.rnn_epochs=2", "--policy.extraction.rnn_steps_per_epoch=8"]
+EXTRACT_FAST = ["--policy.extraction.rnn.epochs=2", "--policy.extraction.rnn.steps_per_epoch=8"]
 
 
 def _env() -> dict[str, str]:

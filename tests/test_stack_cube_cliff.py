@@ -20,6 +20,7 @@ import pytest
 from lerobot_restruct.skeleton import NOISE_SYMBOL, Skeleton
 from lerobot_restruct.skeleton.extract import ExtractionConfig
 from lerobot_restruct.skeleton.extract.alphabet_fit import fit_alphabet
+from lerobot_restruct.skeleton.extract.config import AlphabetConfig, LStarConfig
 from lerobot_restruct.skeleton.extract.lstar import determinize, extract_machine
 from lerobot_restruct.skeleton.tracker import PMMTracker
 
@@ -41,7 +42,8 @@ def test_noise_frames_nearest_gives_each_noise_frame_its_nearest_cluster():
     assert NOISE_SYMBOL in keep.alphabet.symbols  # ENAP's default: noise is a symbol
     assert [keep.alphabet.symbols[i] for i in keep.symbols[-3:]] == [NOISE_SYMBOL] * 3
 
-    fit = fit_alphabet(raw, ExtractionConfig(noise_frames="nearest"), np.zeros(n, int), np.arange(n))
+    fit = fit_alphabet(raw, ExtractionConfig(alphabet=AlphabetConfig(noise_frames="nearest")), np.zeros(n, int),
+                       np.arange(n))
     a = fit.alphabet
     assert a.symbols == ["c0", "c1", "c2"]
     assert NOISE_SYMBOL not in a.feature_symbols
@@ -54,7 +56,7 @@ def test_noise_frames_nearest_gives_each_noise_frame_its_nearest_cluster():
 
 def test_noise_frames_is_checked():
     with pytest.raises(ValueError, match="noise_frames must be one of"):
-        ExtractionConfig(noise_frames="drop").validate()
+        AlphabetConfig(noise_frames="drop")
 
 
 def test_determinize_merges_the_targets_of_a_symbol_and_folds_on():
@@ -80,15 +82,16 @@ def _split_by_hidden_state() -> tuple[list[np.ndarray], list[np.ndarray], list[n
 
 def test_extract_machine_deterministic_leaves_one_target_per_state_and_symbol():
     symbols, actions, hidden = _split_by_hidden_state()
-    base = ExtractionConfig(pmm_episodes=0, center_hidden=False)
+    base = ExtractionConfig(lstar=LStarConfig(pmm_episodes=0, center_hidden=False))
     split = extract_machine(symbols, actions, hidden, base, progress=False)
     targets: dict[tuple[int, int], set[int]] = {}
     for q, s, nq in split.counts:
         targets.setdefault((q, s), set()).add(nq)
     assert len(targets[(0, 1)]) == 2  # the hidden state split one phase in two
 
-    det = extract_machine(symbols, actions, hidden, ExtractionConfig(pmm_episodes=0, center_hidden=False,
-                                                                     deterministic=True), progress=False)
+    det = extract_machine(symbols, actions, hidden,
+                          ExtractionConfig(lstar=LStarConfig(pmm_episodes=0, center_hidden=False, deterministic=True)),
+                          progress=False)
     assert det.n_states == 3
     assert sorted(det.counts) == [(0, 0, 0), (0, 1, 1), (1, 1, 1), (1, 2, 2), (2, 2, 2)]
     assert [p.tolist() for p in det.paths] == [[0, 0, 0, 1, 1, 2, 2]] * 2
@@ -125,7 +128,7 @@ def test_the_tracker_follows_every_demonstration_on_the_cliff_dataset(cliff_data
     assert ends < n  # the cliff: some demonstrated paths the tracker cannot walk
 
     ready = json.loads(resources.files("lerobot_restruct.configs.policy").joinpath("stack_cube.json").read_text())
-    config = ExtractionConfig(**ready["policy"]["extraction"])
+    config = ExtractionConfig.from_dict(ready["policy"]["extraction"])
     after = extract_from_dataset(cliff_dataset, config=config, progress=False)
     assert tracker_follows(after) == (n, n)
     assert NOISE_SYMBOL not in after.alphabet.symbols

@@ -64,7 +64,8 @@ class Task:
         self.name = name
         self.spec = get_task(name)
         self.demos = _demos(name)
-        cfg = ExtractionConfig(seed=0, rnn_epochs=1, rnn_steps_per_epoch=4, max_rounds=3, representative_min=N_DEMOS)
+        cfg = ExtractionConfig.from_dict({"seed": 0, "rnn": {"epochs": 1, "steps_per_epoch": 4},
+                                          "lstar": {"max_rounds": 3}, "representatives": {"min_episodes": N_DEMOS}})
         self.skeleton: Skeleton = extract(self.demos, cfg, KEYS, list(self.spec.labels), progress=False).skeleton
         state_dim = len(self.demos[0].observations[0]) - self.spec.env_state_dim
         torch.manual_seed(0)

@@ -14,10 +14,10 @@ from lerobot_restruct.envs.generate import generate_dataset
 from lerobot_restruct.scripts.generate import main
 from lerobot_restruct.skeleton import SkeletonError
 from lerobot_restruct.skeleton.dataset import load_dataset_episodes
-from lerobot_restruct.skeleton.extract.config import ExtractionConfig
+from lerobot_restruct.skeleton.extract.config import ExtractionConfig, ImageConfig, RNNConfig
 from lerobot_restruct.skeleton.extract.dataset import extract_from_dataset
 
-FAST = {"rnn_epochs": 2, "rnn_steps_per_epoch": 8, "seed": 0}
+FAST = {"rnn": RNNConfig(epochs=2, steps_per_epoch=8), "seed": 0}
 
 
 @pytest.fixture(scope="module")
@@ -57,10 +57,10 @@ def test_generate_video_writes_mp4_frames_that_decode_like_the_images(datasets: 
 
 @pytest.mark.gl
 def test_image_features_extract_from_a_video_dataset(datasets: dict[str, Path]) -> None:
-    cfg = ExtractionConfig(feature_type="image", image_size=32, image_epochs=1, **FAST)
+    cfg = ExtractionConfig(feature_type="image", image=ImageConfig(size=32, epochs=1), **FAST)
     sk = extract_from_dataset(datasets["video"], config=cfg, progress=False)
     assert sk.feature_keys == ["observation.image"]
-    assert sk.pmm.edges and sk.alphabet.dim == cfg.image_pca_dims
+    assert sk.pmm.edges and sk.alphabet.dim == cfg.image.pca_dims
 
 
 @pytest.mark.gl

@@ -6,7 +6,7 @@ One command reproduces the paper's tables on our task suite and regenerates ``BE
 2. **train** with the real ``lerobot-train`` CLI, on the same datasets and the same step budgets:
    ``restruct``, LeRobot's ``act`` and ``diffusion``; the ablations ``restruct`` w/o attention+clamp
    (``--policy.use_attention_clamp=false``), the PMM-data ablation (10/30/50 representative
-   trajectories, ``--policy.extraction.representative_min``) and the base-data ablation (50/75/100 %
+   trajectories, ``--policy.extraction.representatives.min_episodes``) and the base-data ablation (50/75/100 %
    of the demonstrations, ``--dataset.episodes``, skeleton shared through ``--policy.skeleton_path``);
    and, for the steering-time comparison, ``act`` retrained on the demonstrations that satisfy a
    preference (the LeRobot user's alternative to steering);

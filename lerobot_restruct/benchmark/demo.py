@@ -41,7 +41,7 @@ def demo_suite(tiny: bool = False) -> Suite:
             f"--policy.scheduler_decay_steps={steps}",
             # The ready stack_cube config's extraction: without these a dataset can tip into a skeleton the
             # tracker cannot walk (BENCHMARKS.md, "stack_cube over data and training seeds").
-            "--policy.extraction.noise_frames=nearest", "--policy.extraction.deterministic=true",
+            "--policy.extraction.alphabet.noise_frames=nearest", "--policy.extraction.lstar.deterministic=true",
         ),
         # restruct alone, with its own defaults; the unsteered policy is judged against each preference.
         # Rollout strips need offscreen rendering (EGL/OSMesa from the system); without it they are skipped.

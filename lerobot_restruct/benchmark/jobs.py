@@ -181,7 +181,8 @@ class TrainingStage(Layout):
         jobs: list[TrainJob] = []
 
         def rep_args(k: int) -> list[str]:
-            return [f"--policy.extraction.representative_min={k}", "--policy.extraction.representative_fraction=1e-9"]
+            return [f"--policy.extraction.representatives.min_episodes={k}",
+                    "--policy.extraction.representatives.fraction=1e-9"]
 
         baseline_args = {"act": self.s.act_args, "diffusion": self.s.diffusion_args}
         for task in self.s.tasks:
@@ -219,7 +220,7 @@ class TrainingStage(Layout):
         from lerobot_restruct.configs import policy_flags
 
         # The suite, not the ready config, decides how many demonstrations are representative.
-        own = frozenset({"extraction.representative_fraction", "extraction.representative_min"})
+        own = frozenset({"extraction.representatives.fraction", "extraction.representatives.min_episodes"})
         return [*policy_flags(task, exclude=own), f"--policy.scheduler_decay_steps={self.s.steps_of(task)}",
                 *self.s.restruct_args]
 

@@ -245,8 +245,8 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                     row += [cell(b, "sr"), cell(r, "sr"), cell(r, "srp")]
                 rows.append(row)
             out.append(table(header, rows))
-            out.append("Each row is trained separately (`--policy.extraction.representative_min=K`), on 100 % of the "
-                       "demonstrations; with fewer demonstrations than K all of them are representative.")
+            out.append("Each row is trained separately (`--policy.extraction.representatives.min_episodes=K`), on "
+                       "100 % of the demonstrations; with fewer demonstrations than K all of them are representative.")
             out.append("### Appendix: demonstrations for the base policy (base-data ablation, phi1)")
             rows = []
             for f in sorted(s["data_fractions"], reverse=True):

@@ -132,8 +132,8 @@ class Suite:
 # The micro suite only proves that every stage runs and every table is filled (CI, < 90 s); its
 # numbers mean nothing. Extraction is shrunk so that it takes a second.
 MICRO_EXTRACTION = (
-    "--policy.extraction.rnn_epochs=1", "--policy.extraction.rnn_steps_per_epoch=2",
-    "--policy.extraction.rnn_batch_size=64", "--policy.extraction.max_rounds=3",
+    "--policy.extraction.rnn.epochs=1", "--policy.extraction.rnn.steps_per_epoch=2",
+    "--policy.extraction.rnn.batch_size=64", "--policy.extraction.lstar.max_rounds=3",
     "--policy.encoder_hidden_dims=[32]", "--policy.residual_hidden_dims=[32]", "--policy.embed_dim=16",
     "--policy.attention_dim=16",
 )

@@ -38,7 +38,7 @@ def _flag_value(value: Any) -> str:
 def policy_flags(task: str, exclude: frozenset[str] = frozenset()) -> list[str]:
     """The ready config's model options as ``lerobot-train`` flags (``--policy.list_dropout=0.5``, nested
     ``--policy.extraction.seed=0``), without the caller-set keys and any dotted key in ``exclude``
-    (e.g. ``"extraction.representative_fraction"``)."""
+    (e.g. ``"extraction.representatives.fraction"``)."""
     flags: list[str] = []
 
     def walk(prefix: str, block: dict[str, Any]) -> None:

@@ -1,9 +1,10 @@
 """``lerobot-restruct extract``: extract a skeleton (PMM) from a LeRobotDataset and save it as JSON.
 
     lerobot-restruct extract --dataset.root=DIR [--dataset.repo_id=ID] --output=skeleton.json
-        [--picture=skeleton.png] [--seed=0] [--episodes=0,1,2] [--extraction.<field>=VALUE ...]
+        [--picture=skeleton.png] [--seed=0] [--episodes=0,1,2] [--extraction.<group>.<field>=VALUE ...]
 
-Every ``ExtractionConfig`` field can be set as ``--extraction.<field>``.
+Every ``ExtractionConfig`` setting can be set as ``--extraction.<field>`` or ``--extraction.<group>.<field>``
+(``--extraction.alphabet.noise_frames=nearest``); the old flat names (``--extraction.noise_frames``) still work.
 """
 
 from __future__ import annotations
@@ -11,10 +12,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import fields
+import typing
+from dataclasses import fields, is_dataclass
 from pathlib import Path
+from typing import Any, Literal
 
-from lerobot_restruct.skeleton.extract.config import ExtractionConfig
+from lerobot_restruct.skeleton.extract.config import FLAT_KEYS, ExtractionConfig
 from lerobot_restruct.skeleton.pmm import SkeletonError
 
 
@@ -77,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
             "examples:\n"
             "  lerobot-restruct extract --dataset.root=data/stack_cube --output=skeleton.json --picture=skeleton.png\n"
             "  lerobot-restruct extract --dataset.root=data/stack_cube --output=sk.json --seed=1 \\\n"
-            "      --extraction.representative_fraction=0.2"
+            "      --extraction.representatives.fraction=0.2"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -88,10 +91,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=None, help="seed >= 0 (same as --extraction.seed)")
     p.add_argument("--episodes", default=None, help="comma-separated episode indices (default all)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
-    for f in fields(ExtractionConfig):
-        kind = {"bool": _bool, "int": int, "float": float, "str": str}[str(f.type)]
-        p.add_argument(f"--extraction.{f.name}", dest=f"x_{f.name}", type=kind, default=None, help=argparse.SUPPRESS)
+    settings = _setting_types(ExtractionConfig)
+    aliases = {f"{group}.{name}": old for old, (group, name) in FLAT_KEYS.items()}
+    for name, kind in settings.items():
+        parse = {bool: _bool, int: int, float: float, str: str}[kind]
+        flags = [f"--extraction.{name}"] + ([f"--extraction.{aliases[name]}"] if name in aliases else [])
+        p.add_argument(*flags, dest=f"x_{name}", type=parse, default=None, help=argparse.SUPPRESS)
     return p
+
+
+def _setting_types(cls: type, prefix: str = "") -> dict[str, type]:
+    """``{dotted name: bool | int | float | str}`` of every leaf setting (``seed``, ``alphabet.noise_frames``)."""
+    hints = typing.get_type_hints(cls)
+    out: dict[str, type] = {}
+    for f in fields(cls):
+        if not f.init:  # the hidden old flat names: their aliases are added by build_parser
+            continue
+        hint = hints[f.name]
+        if is_dataclass(hint):
+            out.update(_setting_types(hint, f"{prefix}{f.name}."))  # type: ignore[arg-type]
+        else:
+            out[f"{prefix}{f.name}"] = str if typing.get_origin(hint) is Literal else hint
+    return out
+
+
+def _nested(dotted: dict[str, Any]) -> dict[str, Any]:
+    """``{"alphabet.noise_frames": v}`` as ``{"alphabet": {"noise_frames": v}}``."""
+    out: dict[str, Any] = {}
+    for key, value in dotted.items():
+        *groups, name = key.split(".")
+        node = out
+        for group in groups:
+            node = node.setdefault(group, {})
+        node[name] = value
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -103,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     from lerobot_restruct.cli_checks import UsageError, check_new_file
 
     try:
-        config = ExtractionConfig(**overrides).validate()
+        config = ExtractionConfig.from_dict(_nested(overrides))
         episodes = _episodes(args.episodes)
         _check_dataset(args.root)
         # Before the extraction (minutes): an existing file is never replaced, and a bad path fails now.

@@ -36,8 +36,8 @@ class AlphabetFit:
 
 def hdbscan_parameters(n: int, config: ExtractionConfig) -> tuple[int, int]:
     """ENAP's ``min_cluster_size = max(10, round(0.035 N))``, ``min_samples = max(2, round(0.25 mcs))``."""
-    mcs = max(config.min_cluster_size_floor, int(round(config.min_cluster_size_fraction * n)))
-    ms = max(config.min_samples_floor, int(round(config.min_samples_fraction * mcs)))
+    mcs = max(config.alphabet.min_cluster_size_floor, int(round(config.alphabet.min_cluster_size_fraction * n)))
+    ms = max(config.alphabet.min_samples_floor, int(round(config.alphabet.min_samples_fraction * mcs)))
     return mcs, ms
 
 
@@ -78,33 +78,33 @@ def fit_alphabet(
     """
     raw = np.asarray(raw, dtype=np.float64)
     n = len(raw)
-    mcs, ms = hdbscan_parameters(min(n, config.max_cluster_points or n), config)
+    mcs, ms = hdbscan_parameters(min(n, config.alphabet.max_cluster_points or n), config)
     if n < 2 * mcs:
         raise SkeletonError(
             f"only {n} frames to cluster, but HDBSCAN's min_cluster_size is {mcs}; "
-            "give more demonstrations or lower extraction.min_cluster_size_floor"
+            "give more demonstrations or lower extraction.alphabet.min_cluster_size_floor"
         )
     mean = raw.mean(0)
     std = np.maximum(raw.std(0), config.std_floor)
     z = ((raw - mean) / std).astype(np.float32)
 
-    sub = even_subsample(n, config.max_cluster_points)
+    sub = even_subsample(n, config.alphabet.max_cluster_points)
     zs = z[sub].astype(np.float64)
     while True:
         sub_labels = HDBSCAN(
             min_cluster_size=mcs,
             min_samples=ms,
-            cluster_selection_epsilon=config.cluster_selection_epsilon,
+            cluster_selection_epsilon=config.alphabet.cluster_selection_epsilon,
             metric="euclidean",
             copy=True,
         ).fit(zs).labels_.astype(np.int64)
-        if (sub_labels >= 0).any() or mcs <= config.min_cluster_size_floor:
+        if (sub_labels >= 0).any() or mcs <= config.alphabet.min_cluster_size_floor:
             break
         # ENAP's min_cluster_size grows with the number of frames; on randomised scenes (a
         # continuum of poses, e.g. 300 peg_insert demos) it outgrows every dense region and HDBSCAN
         # calls everything noise. Halve it (down to the floor) until some cluster appears.
-        mcs = max(config.min_cluster_size_floor, mcs // 2)
-        ms = max(config.min_samples_floor, int(round(config.min_samples_fraction * mcs)))
+        mcs = max(config.alphabet.min_cluster_size_floor, mcs // 2)
+        ms = max(config.alphabet.min_samples_floor, int(round(config.alphabet.min_samples_fraction * mcs)))
     if len(sub) < n:
         # Frames left out of HDBSCAN take the label of their nearest clustered frame (the same
         # 1-NN rule as at inference), so every frame has a symbol.
@@ -118,7 +118,7 @@ def fit_alphabet(
             f"HDBSCAN found no cluster, only noise, even with min_cluster_size lowered to {mcs}; the features "
             "may be constant or too few frames were given"
         )
-    if config.noise_frames == "nearest" and (all_labels < 0).any():
+    if config.alphabet.noise_frames == "nearest" and (all_labels < 0).any():
         all_labels = _noise_to_nearest(z, all_labels)
 
     # Rename clusters by first appearance in frame order, so c0 is the phase the demos start in
@@ -136,7 +136,7 @@ def fit_alphabet(
     sym_rows = np.asarray([sym_index[s] for s in names_per_row], dtype=np.int64)
 
     centroids = centroids_of(z, names_per_row, symbols)
-    keep = stratified_subsample(sym_rows, config.max_stored_features)
+    keep = stratified_subsample(sym_rows, config.alphabet.max_stored_features)
     alphabet = Alphabet(
         symbols=symbols,
         centroids=centroids,
@@ -154,7 +154,7 @@ def _noise_to_nearest(z: np.ndarray, labels: np.ndarray) -> np.ndarray:
     """``labels`` with every noise frame (-1) given the cluster of its nearest clustered frame.
 
     The same 1-NN rule the tracker applies to an observation, so a frame keeps its symbol between
-    extraction and inference (``extraction.noise_frames="nearest"``).
+    extraction and inference (``extraction.alphabet.noise_frames="nearest"``).
     """
     clustered = np.flatnonzero(labels >= 0)
     noise = np.flatnonzero(labels < 0)

@@ -135,18 +135,18 @@ def encode_episodes(
         )
     frames = np.concatenate([ep.images for ep in episodes])
     with torch_settings(config.seed, config.num_threads):
-        x = preprocess(frames, config.image_size)
-        enc = ConvEncoder(config.image_size, config.image_latent_dim)
-        dec = ConvDecoder(config.image_size, config.image_latent_dim)
-        opt = torch.optim.Adam([*enc.parameters(), *dec.parameters()], lr=config.image_lr)
+        x = preprocess(frames, config.image.size)
+        enc = ConvEncoder(config.image.size, config.image.latent_dim)
+        dec = ConvDecoder(config.image.size, config.image.latent_dim)
+        opt = torch.optim.Adam([*enc.parameters(), *dec.parameters()], lr=config.image.lr)
         gen = torch.Generator().manual_seed(config.seed)
         n = len(x)
-        bar = tqdm(range(config.image_epochs), desc="image autoencoder", disable=not progress, leave=False)
+        bar = tqdm(range(config.image.epochs), desc="image autoencoder", disable=not progress, leave=False)
         for _ in bar:
             perm = torch.randperm(n, generator=gen)
             total = 0.0
-            for i in range(0, n, config.image_batch_size):
-                batch = x[perm[i : i + config.image_batch_size]]
+            for i in range(0, n, config.image.batch_size):
+                batch = x[perm[i : i + config.image.batch_size]]
                 loss = F.mse_loss(dec(enc(batch)), batch)
                 opt.zero_grad()
                 loss.backward()
@@ -157,10 +157,10 @@ def encode_episodes(
         with torch.no_grad():
             latent = torch.cat([enc(x[i : i + 256]) for i in range(0, n, 256)]).numpy().astype(np.float64)
     pca_mean = pca_components = None
-    if 0 < config.image_pca_dims < latent.shape[1]:
+    if 0 < config.image.pca_dims < latent.shape[1]:
         from sklearn.decomposition import PCA
 
-        pca = PCA(n_components=config.image_pca_dims, svd_solver="full").fit(latent)
+        pca = PCA(n_components=config.image.pca_dims, svd_solver="full").fit(latent)
         pca_mean, pca_components = pca.mean_, pca.components_
     featurizer = ImageFeaturizer(enc, pca_mean, pca_components)
     # Features through the featurizer itself, so inference reproduces them exactly.

@@ -3,9 +3,9 @@
 The encoder is a small MLP from a frame's (z-scored) observation to a unit vector ``e``. Three
 self-supervised terms train it, so that frames of one phase land together whatever the scene:
 
-* temporal contrastive (InfoNCE): an anchor frame's positive is a frame at most ``encoder_window``
+* temporal contrastive (InfoNCE): an anchor frame's positive is a frame at most ``encoder.window``
   steps away in the same episode; its negatives are frames of the same episode at least
-  ``encoder_far_fraction`` of the episode away. Only frames of the *same* episode are pushed apart,
+  ``encoder.far_fraction`` of the episode away. Only frames of the *same* episode are pushed apart,
   so the same phase of two different scenes is never a negative;
 * progress: a linear head predicts the frame's normalised time ``t / (T - 1)`` from ``e``;
 * action: a head predicts the demonstrated action from ``e`` (what the robot does defines the phase).
@@ -116,38 +116,38 @@ def train_state_encoder(
     starts = np.repeat(starts_ep, lengths_ep)
     lengths = np.repeat(lengths_ep, lengths_ep)
     progress_target = ((np.arange(len(x)) - starts) / np.maximum(lengths - 1, 1)).astype(np.float32)
-    far = np.maximum(config.encoder_window + 1, np.ceil(config.encoder_far_fraction * lengths)).astype(np.int64)
+    far = np.maximum(config.encoder.window + 1, np.ceil(config.encoder.far_fraction * lengths)).astype(np.int64)
     t0 = time.perf_counter()
     rng = np.random.default_rng(config.seed)
     losses: list[float] = []
     with torch_settings(config.seed, config.num_threads):
-        model = StateEncoder(x.shape[1], a.shape[1], config.encoder_hidden_dim, config.encoder_dim)
-        opt = torch.optim.Adam(model.parameters(), lr=config.encoder_lr)
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=config.encoder_steps)
+        model = StateEncoder(x.shape[1], a.shape[1], config.encoder.hidden_dim, config.encoder.dim)
+        opt = torch.optim.Adam(model.parameters(), lr=config.encoder.lr)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=config.encoder.steps)
         xt, at, pt = torch.from_numpy(xz), torch.from_numpy(a), torch.from_numpy(progress_target)
-        k = config.encoder_negatives
-        bar = tqdm(range(config.encoder_steps), desc="state encoder", disable=not progress, leave=False)
+        k = config.encoder.negatives
+        bar = tqdm(range(config.encoder.steps), desc="state encoder", disable=not progress, leave=False)
         chunk: list[float] = []
         for step in bar:
-            rows = rng.integers(0, len(x), size=config.encoder_batch_size)
-            pos, neg = _sample_pairs(starts, lengths, rows, config.encoder_window, far, k, rng)
+            rows = rng.integers(0, len(x), size=config.encoder.batch_size)
+            pos, neg = _sample_pairs(starts, lengths, rows, config.encoder.window, far, k, rng)
             idx = torch.from_numpy(np.concatenate([rows, pos, neg.reshape(-1)]))
             e = model(xt[idx])
             b = len(rows)
             ea, ep, en = e[:b], e[b : 2 * b], e[2 * b :].reshape(b, k, -1)
             logits = torch.cat([(ea * ep).sum(-1, keepdim=True), torch.einsum("bd,bkd->bk", ea, en)], dim=1)
-            nce = F.cross_entropy(logits / config.encoder_temperature, torch.zeros(b, dtype=torch.long))
+            nce = F.cross_entropy(logits / config.encoder.temperature, torch.zeros(b, dtype=torch.long))
             anchors = torch.from_numpy(rows)
             prog = F.mse_loss(torch.sigmoid(model.progress_head(ea)).squeeze(-1), pt[anchors])
             act = F.mse_loss(model.action_head(ea), at[anchors])
-            loss = (config.encoder_contrastive_weight * nce + config.encoder_progress_weight * prog
-                    + config.encoder_action_weight * act)
+            loss = (config.encoder.contrastive_weight * nce + config.encoder.progress_weight * prog
+                    + config.encoder.action_weight * act)
             opt.zero_grad()
             loss.backward()
             opt.step()
             sched.step()
             chunk.append(float(loss.detach()))
-            if len(chunk) == 100 or step == config.encoder_steps - 1:
+            if len(chunk) == 100 or step == config.encoder.steps - 1:
                 losses.append(float(np.mean(chunk)))
                 bar.set_postfix(loss=f"{losses[-1]:.3f}")
                 chunk = []

@@ -116,7 +116,7 @@ def extract_machine(
     config: ExtractionConfig,
     progress: bool = True,
 ) -> ExtractedMachine:
-    """Run the L*-style loop on ``config.pmm_episodes`` evenly spaced episodes, then replay all of them.
+    """Run the L*-style loop on ``config.lstar.pmm_episodes`` evenly spaced episodes, then replay all of them.
 
     Args:
         symbols: per episode ``(T,)`` symbol indices.
@@ -124,13 +124,13 @@ def extract_machine(
         hidden: per episode ``(T + 1, H)`` history-RNN hidden states (``hidden[e][0]`` is h0).
         config: tau, tolerance, rounds, merging and pruning settings.
     """
-    n_build = len(symbols) if config.pmm_episodes <= 0 else min(config.pmm_episodes, len(symbols))
+    n_build = len(symbols) if config.lstar.pmm_episodes <= 0 else min(config.lstar.pmm_episodes, len(symbols))
     # ENAP builds the PMM from the first 10 episodes; we take them evenly spaced over the dataset
     # instead, so that a dataset recorded mode after mode still shows every mode to the L* loop.
     build = [int(i) for i in np.unique(np.linspace(0, len(symbols) - 1, n_build).round().astype(np.int64))]
-    center = np.concatenate([hidden[e] for e in build]).mean(0) if config.center_hidden else None
+    center = np.concatenate([hidden[e] for e in build]).mean(0) if config.lstar.center_hidden else None
     units = [_unit(np.asarray(h, dtype=np.float64), center) for h in hidden]
-    tau, tol = config.cosine_threshold, config.action_tolerance
+    tau, tol = config.lstar.cosine_threshold, config.lstar.action_tolerance
 
     reps: list[np.ndarray] = [units[0][0]]  # q0: the empty prefix (h0 is the same for every demo)
     # Per representative, the first action seen for each symbol (its "output row"): with
@@ -147,7 +147,7 @@ def extract_machine(
         return (int(symbols[e][t]), actions[e][t]) if t >= 0 else None
 
     def consistent(j: int, step: tuple[int, np.ndarray] | None) -> bool:
-        if not config.action_consistent_states or step is None:
+        if not config.lstar.action_consistent_states or step is None:
             return True
         own = rep_out[j].get(step[0])
         return own is None or float(np.linalg.norm(own - step[1])) <= tol
@@ -183,8 +183,8 @@ def extract_machine(
 
     rounds = counterexamples = clean = 0
     converged = False
-    bar = tqdm(total=config.max_rounds, desc="L* rounds", disable=not progress, leave=False)
-    while rounds < config.max_rounds:
+    bar = tqdm(total=config.lstar.max_rounds, desc="L* rounds", disable=not progress, leave=False)
+    while rounds < config.lstar.max_rounds:
         rounds += 1
         bar.update(1)
         close()
@@ -219,7 +219,7 @@ def extract_machine(
         if found == 0:
             clean += 1
             # The check is deterministic, so a second clean pass confirms the hypothesis is a fixed point.
-            if clean >= config.clean_passes:
+            if clean >= config.lstar.clean_passes:
                 converged = True
                 break
         else:
@@ -250,7 +250,7 @@ def extract_machine(
             end = t
             while end + 1 < len(sym) and sym[end + 1] == sym[t]:
                 end += 1
-            entry = 0 if (t == 0 and config.merge_initial_run) else int(st[t + 1])
+            entry = 0 if (t == 0 and config.lstar.merge_initial_run) else int(st[t + 1])
             path[t + 1 : end + 2] = entry
             members.setdefault(entry, set()).update(int(x) for x in st[t + 1 : end + 2])
             t = end + 1
@@ -260,7 +260,7 @@ def extract_machine(
         blocks = phase_paths[e]
         for t, s in enumerate(symbols[e]):
             edges.setdefault((int(blocks[t]), int(s)), set()).add(int(blocks[t + 1]))
-    if config.deterministic:
+    if config.lstar.deterministic:
         edges, members = determinize(edges, members)
     member_arr = {b: rep_arr[sorted(m)] for b, m in members.items()}
 
@@ -292,8 +292,8 @@ def extract_machine(
         return counts, paths, stays
 
     counts, paths, stays = replay(edges)
-    if config.min_edge_count > 1:
-        rare = {k for k, c in counts.items() if c < config.min_edge_count and k[0] != k[2]}
+    if config.lstar.min_edge_count > 1:
+        rare = {k for k, c in counts.items() if c < config.lstar.min_edge_count and k[0] != k[2]}
         if rare:
             pruned = {k: {t for t in v if (k[0], k[1], t) not in rare} for k, v in edges.items()}
             counts, paths, stays = replay({k: v for k, v in pruned.items() if v})

@@ -94,7 +94,7 @@ def _scale_actions(actions: Sequence[np.ndarray], mode: str) -> list[np.ndarray]
 
 def choose_representatives(n: int, config: ExtractionConfig) -> list[int]:
     """Indices (sorted) of the representative episodes: ``max(min, ceil(fraction n))`` drawn with the seed."""
-    k = min(n, max(config.representative_min, math.ceil(config.representative_fraction * n)))
+    k = min(n, max(config.representatives.min_episodes, math.ceil(config.representatives.fraction * n)))
     rng = np.random.default_rng(config.seed)
     return sorted(int(i) for i in rng.choice(n, size=k, replace=False))
 
@@ -111,7 +111,7 @@ def extract(
     """Extract the skeleton and return it with the intermediate results (see ``extract_skeleton``).
 
     ``feature_map`` is the relative-feature map over the episodes' observations, needed by
-    ``feature_type="relative"`` (and by ``"learned"`` with ``encoder_input="relative"``).
+    ``feature_type="relative"`` (and by ``"learned"`` with ``encoder.input="relative"``).
     """
     config = (config or ExtractionConfig()).validate()
     episodes = [as_episode_arrays(ep) for ep in episodes]
@@ -146,7 +146,7 @@ def extract(
     bounds = np.cumsum([0, *lengths])
     sym_eps = [fit.symbols[bounds[i] : bounds[i + 1]] for i in range(len(episodes))]
     z_eps = [fit.z[bounds[i] : bounds[i + 1]] for i in range(len(episodes))]
-    scaled = _scale_actions([ep.actions for ep in episodes], config.action_scale)
+    scaled = _scale_actions([ep.actions for ep in episodes], config.lstar.action_scale)
 
     t1 = time.perf_counter()
     stages.set_postfix_str("history RNN")
@@ -165,7 +165,7 @@ def extract(
     symbols = fit.alphabet.symbols
     reps = choose_representatives(len(episodes), config)
     counts = dict(machine.counts)
-    if config.prune_unrepresented:
+    if config.representatives.prune_unrepresented:
         used = {
             (int(machine.paths[i][t]), int(s), int(machine.paths[i][t + 1]))
             for i in reps
@@ -236,7 +236,7 @@ def extract(
         feature_keys=keys,
         meta=meta,
     ).validate()
-    if config.states == "phase":
+    if config.lstar.states == "phase":
         skeleton = phase_quotient(skeleton).validate()
     timings["trajectories"] = time.perf_counter() - t3
     timings["total"] = time.perf_counter() - t0
@@ -273,7 +273,7 @@ def _state_features(
 
         bounds = np.cumsum([0, *[len(ep) for ep in episodes]])
         inputs = [raw[bounds[i] : bounds[i + 1]] for i in range(len(episodes))]
-        scaled = _scale_actions([ep.actions for ep in episodes], config.action_scale)
+        scaled = _scale_actions([ep.actions for ep in episodes], config.lstar.action_scale)
         enc = train_state_encoder(inputs, scaled, config, progress=progress)
         raw = enc.features
         meta["state_encoder"] = enc.state

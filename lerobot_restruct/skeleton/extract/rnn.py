@@ -121,27 +121,26 @@ def train_history_rnn(
     lengths = np.asarray([len(s) for s in symbols])
     with torch_settings(config.seed, config.num_threads):
         rng = np.random.default_rng(config.seed)
-        model = HistoryRNN(n_symbols, action_dim, config.rnn_embedding_dim, config.rnn_hidden_dim)
-        opt = torch.optim.Adam(model.parameters(), lr=config.rnn_lr)
-        total = config.rnn_epochs * config.rnn_steps_per_epoch
+        model = HistoryRNN(n_symbols, action_dim, config.rnn.embedding_dim, config.rnn.hidden_dim)
+        opt = torch.optim.Adam(model.parameters(), lr=config.rnn.lr)
+        total = config.rnn.epochs * config.rnn.steps_per_epoch
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total)
         priority = np.ones(len(symbols))
         history: list[float] = []
         bar = tqdm(range(total), desc="history RNN", disable=not progress, leave=False)
         for _ in bar:
             # Whole episodes (the state depends on the full history) until the batch has enough steps.
-            p = priority / priority.sum() if config.prioritized_replay else None
+            p = priority / priority.sum() if config.rnn.prioritized_replay else None
             perm = rng.choice(len(symbols), size=len(symbols), replace=False, p=p)
             steps = np.cumsum(lengths[perm])
-            k = int(np.searchsorted(steps, config.rnn_batch_size)) + 1
+            k = int(np.searchsorted(steps, config.rnn.batch_size)) + 1
             idx = sorted(int(i) for i in perm[: min(k, len(perm))])
             sym = _pad(symbols, idx, torch.long)
             act = _pad(actions, idx, torch.float32)
             mask = torch.arange(sym.shape[1])[None, :] < torch.as_tensor(lengths[idx])[:, None]
-            ce, mse, con, _ = model.losses(sym, act, mask, config.contrastive_margin)
-            per_ep = (
-                config.symbol_loss_weight * ce + config.action_loss_weight * mse + config.contrastive_weight * con
-            )
+            ce, mse, con, _ = model.losses(sym, act, mask, config.rnn.contrastive_margin)
+            rnn = config.rnn
+            per_ep = rnn.symbol_loss_weight * ce + rnn.action_loss_weight * mse + rnn.contrastive_weight * con
             loss = per_ep.mean()
             opt.zero_grad()
             loss.backward()
