@@ -44,7 +44,7 @@ Nothing else is raised for any input text.
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -94,88 +94,79 @@ def _found(tok: _Token) -> str:
 
 # ---------------------------------------------------------------------------
 # Lexers
+# The standard syntax's symbols as (spelling, token kind, token value), tried in this order: a spelling comes
+# before the shorter ones it starts with ("<->" before "->", "&&" before "&").
 _STD_SYMBOLS = [
-    ("<->", "binary", "iff"),
-    ("<=>", "binary", "iff"),
-    ("->", "binary", "implies"),
-    ("=>", "binary", "implies"),
-    ("&&", "binary", "and"),
-    ("||", "binary", "or"),
-    ("&", "binary", "and"),
-    ("|", "binary", "or"),
-    ("!", "unary", "not"),
-    ("~", "unary", "not"),
-    ("(", "(", "("),
-    (")", ")", ")"),
+    (spelling, kind, value)
+    for spellings, kind, value in (
+        (("<->", "<=>"), "binary", "iff"),
+        (("->", "=>"), "binary", "implies"),
+        (("&&", "&"), "binary", "and"),
+        (("||", "|"), "binary", "or"),
+        (("!", "~"), "unary", "not"),
+        (("(",), "(", "("),
+        ((")",), ")", ")"),
+    )
+    for spelling in spellings
 ]
+# The standard syntax's keywords: each is its own token value.
 _STD_WORDS = {
-    "X": ("unary", "X"),
-    "WX": ("unary", "WX"),
-    "F": ("unary", "F"),
-    "G": ("unary", "G"),
-    "U": ("binary", "U"),
-    "R": ("binary", "R"),
-    "W": ("binary", "W"),
-    "true": ("const", "true"),
-    "false": ("const", "false"),
+    **{word: ("unary", word) for word in ("X", "WX", "F", "G")},
+    **{word: ("binary", word) for word in ("U", "R", "W")},
+    **{word: ("const", word) for word in ("true", "false")},
 }
 assert set(_STD_WORDS) == A.STANDARD_KEYWORDS
 
 
-def _lex_standard(text: str) -> list[_Token]:
+def _scan(text: str, read: Callable[[str, int], tuple[list[_Token], int]]) -> list[_Token]:
+    """The tokens of ``text``, then ``eof``: whitespace is skipped, ``read(text, i)`` gives the tokens that start
+    at ``i`` and where they end (the two syntaxes differ only in ``read``)."""
     tokens: list[_Token] = []
     i, n = 0, len(text)
     while i < n:
-        ch = text[i]
-        if ch.isspace():
+        if text[i].isspace():
             i += 1
             continue
-        m = A.IDENTIFIER.match(text, i)
-        if m:
-            word = m.group()
-            if word == "X" and text.startswith("[!]", m.end()):
-                tokens.append(_Token("unary", "X", i, "X[!]"))
-                i = m.end() + 3
-                continue
-            kind, value = _STD_WORDS.get(word, ("atom", word))
-            tokens.append(_Token(kind, value, i, word))
-            i = m.end()
-            continue
-        for sym, kind, value in _STD_SYMBOLS:
-            if text.startswith(sym, i):
-                tokens.append(_Token(kind, value, i, sym))
-                i += len(sym)
-                break
-        else:
-            hint = "a proposition name cannot start with a digit" if ch.isdigit() else None
-            raise LTLfParseError(text, i, "a proposition, an operator or a parenthesis", repr(ch), hint)
+        found, i = read(text, i)
+        tokens.extend(found)
     tokens.append(_Token("eof", "", n, ""))
     return tokens
+
+
+def _lex_standard(text: str) -> list[_Token]:
+    return _scan(text, _read_standard)
+
+
+def _read_standard(text: str, i: int) -> tuple[list[_Token], int]:
+    m = A.IDENTIFIER.match(text, i)
+    if m:
+        word = m.group()
+        if word == "X" and text.startswith("[!]", m.end()):
+            return [_Token("unary", "X", i, "X[!]")], m.end() + 3
+        kind, value = _STD_WORDS.get(word, ("atom", word))
+        return [_Token(kind, value, i, word)], m.end()
+    for sym, kind, value in _STD_SYMBOLS:
+        if text.startswith(sym, i):
+            return [_Token(kind, value, i, sym)], i + len(sym)
+    ch = text[i]
+    hint = "a proposition name cannot start with a digit" if ch.isdigit() else None
+    raise LTLfParseError(text, i, "a proposition, an operator or a parenthesis", repr(ch), hint)
 
 
 _WORD_RUN = re.compile(r"[A-Za-z0-9_]+")
 
 
 def _lex_vlm(text: str, alphabet: frozenset[str]) -> list[_Token]:
-    tokens: list[_Token] = []
-    i, n = 0, len(text)
-    while i < n:
+    def read(text: str, i: int) -> tuple[list[_Token], int]:
         ch = text[i]
-        if ch.isspace():
-            i += 1
-        elif ch in "()":
-            tokens.append(_Token(ch, ch, i, ch))
-            i += 1
-        else:
-            m = _WORD_RUN.match(text, i)
-            if not m:
-                raise LTLfParseError(
-                    text, i, "a proposition, an operator word joined by '_', or a parenthesis", repr(ch)
-                )
-            tokens.extend(_lex_vlm_run(text, m.start(), m.end(), alphabet))
-            i = m.end()
-    tokens.append(_Token("eof", "", n, ""))
-    return tokens
+        if ch in "()":
+            return [_Token(ch, ch, i, ch)], i + 1
+        m = _WORD_RUN.match(text, i)
+        if not m:
+            raise LTLfParseError(text, i, "a proposition, an operator word joined by '_', or a parenthesis", repr(ch))
+        return _lex_vlm_run(text, m.start(), m.end(), alphabet), m.end()
+
+    return _scan(text, read)
 
 
 def _lex_vlm_run(text: str, start: int, end: int, alphabet: frozenset[str]) -> list[_Token]:
