@@ -8,9 +8,10 @@ import os
 
 import pytest
 
+from lerobot_restruct.scripts.extract import main
 from lerobot_restruct.skeleton import Skeleton, SkeletonError
 from lerobot_restruct.skeleton.dataset import load_dataset_episodes
-from lerobot_restruct.skeleton.extract import ExtractionConfig, extract_from_dataset, main
+from lerobot_restruct.skeleton.extract import ExtractionConfig, extract_from_dataset
 from lerobot_restruct.skeleton.extract.structure import branching
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
