@@ -19,10 +19,10 @@ from pathlib import Path
 def main(work_dir: str = "/tmp/skill_chain_junction") -> None:
     rows = []
     for path in sorted(Path(work_dir).glob("g*_t*/eval_*.json")):
-        gen, train = re.match(r"g(\d+)_t(\d+)", path.parent.name).groups()
+        gen, train = re.match(r"g(\d+)_t(\d+(?:_b\d+)?)", path.parent.name).groups()
         pref, replay = re.match(r"eval_(phi\d)_(.+)\.json", path.name).groups()
         data = json.loads(path.read_text())
-        rows.append((int(gen), int(train), pref, replay, data["k_of_5"], data["episodes"]))
+        rows.append((int(gen), train, pref, replay, data["k_of_5"], data["episodes"]))
     print("| generation seed | training seed | preference | replay | 1/5 | 2/5 | 3/5 | 4/5 | 5/5 | rollouts |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for gen, train, pref, replay, k, n in rows:
