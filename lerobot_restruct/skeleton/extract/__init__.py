@@ -7,7 +7,15 @@ first. torch is used only for the history RNN and the image encoder.
 
 from __future__ import annotations
 
-from .config import ExtractionConfig
+from .config import (
+    AlphabetConfig,
+    EncoderConfig,
+    ExtractionConfig,
+    ImageConfig,
+    LStarConfig,
+    RepresentativesConfig,
+    RNNConfig,
+)
 from .pipeline import ExtractionResult, extract, extract_skeleton
 
 
@@ -20,7 +28,13 @@ def __getattr__(name: str):  # lazy: reading datasets pulls pandas/pyarrow
 
 
 __all__ = [
+    "AlphabetConfig",
+    "EncoderConfig",
     "ExtractionConfig",
+    "ImageConfig",
+    "LStarConfig",
+    "RNNConfig",
+    "RepresentativesConfig",
     "ExtractionResult",
     "extract",
     "extract_from_dataset",
