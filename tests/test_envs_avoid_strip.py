@@ -6,11 +6,14 @@ import numpy as np
 import pytest
 from _task_rollout import assert_rate, rollout
 
-from lerobot_restruct.envs import get_task, make_env
+from lerobot_restruct.envs import get_task, make_env, make_expert
 from lerobot_restruct.envs.avoid_strip import GOAL, HALF, STRIP_HALF, achieved_mode, rect_distance
+from lerobot_restruct.envs.generate import DEFAULT_NOISE
 from lerobot_restruct.envs.preferences import satisfies
 
 EPISODES_PER_MODE = 10  # 100 per mode in benchmarks/expert_rates.py
+LOWER_SEEDS = 30  # per mode; the waiting expert waited in 9 of 100 demonstrations
+MAX_LOWERING_STEPS = 8  # measured on these seeds: 4-5; the waiting expert 4-12 (12 of 60 over 8)
 
 
 @pytest.mark.parametrize("mode", ["near", "far"])
@@ -26,6 +29,30 @@ def test_expert_succeeds_and_passes_as_asked(mode: str) -> None:
         assert achieved_mode(r["trace"]) == mode, f"seed {seed}"
         assert satisfies(phi1.formula, r["trace"]) == (mode == "far"), f"seed {seed}"
     assert_rate(f"avoid_strip/{mode}", failed, EPISODES_PER_MODE)
+
+
+def test_expert_puts_the_object_down_without_waiting() -> None:
+    """The lowering phase ends within a few steps: the TCP target is set in the object's frame.
+
+    With a fixed TCP target the held object stopped ~4 mm above the table and the expert waited for it to
+    slip (up to 40 steps, 9 of 100 demonstrations): frames of a closed gripper at the goal that taught the
+    policy not to release (BENCHMARKS.md, "avoid_strip (issue 19)").
+    """
+    spec, env = get_task("avoid_strip"), make_env("avoid_strip")
+    lower_phase = 6
+    for mode in ("near", "far"):
+        for seed in range(LOWER_SEEDS):
+            obs, info = env.reset(seed=seed)
+            expert = make_expert(spec, env, mode, seed, DEFAULT_NOISE)
+            lowering = 0
+            for _ in range(env._max_episode_steps):
+                action = expert.act(obs, info)
+                lowering += expert.phase == lower_phase
+                obs, _, terminated, truncated, info = env.step(action)
+                if info["is_success"] or terminated or truncated:
+                    break
+            assert info["is_success"], f"{mode} seed {seed}"
+            assert 0 < lowering <= MAX_LOWERING_STEPS, f"{mode} seed {seed}: {lowering} steps lowering"
 
 
 def test_strip_is_placed_randomly_on_either_side() -> None:

@@ -166,8 +166,10 @@ class AvoidStripExpert(WaypointExpert):
         if ph == 5:  # over the goal
             t = np.r_[GOAL + off, self.Z_CARRY]
             return t, None, closed, bool(np.linalg.norm(p[:2] - GOAL) < 0.006)
-        if ph == 6:  # lower
-            t = np.r_[GOAL + off, HALF - 0.002]
+        if ph == 6:  # lower until the object, not the TCP, is 2 mm into the table
+            # The object sits 4-7 mm above the TCP in the grasp: a TCP target of HALF - 0.002 held it
+            # ~4 mm up, and the demonstration waited (up to 40 steps) for it to slip down.
+            t = np.r_[GOAL + off, HALF - 0.002 + tcp[2] - p[2]]
             return t, None, closed, bool(p[2] < HALF + 0.003)
         if ph == 7:  # release
             return tcp.copy(), None, open_, self.phase_steps >= 5
