@@ -171,3 +171,40 @@ def test_phi_then_psi_is_accepted_exactly_where_phi_and_psi_is(task: Task) -> No
             both = _accepts(task.skeleton, f"({phi}) & ({psi})")
             assert _accepts(task.skeleton, phi, psi) == both, (task.name, phi, psi, both)
             assert _accepts(task.skeleton, psi, phi) == both, (task.name, psi, phi, both)
+
+
+def test_a_preference_that_left_the_skeleton_unchanged_is_carried_into_the_next_steering(task: Task) -> None:
+    # Steering by phi leaves the skeleton unchanged when every demonstration satisfies it, so the skeleton does not
+    # encode phi; a later (compositional) steering by psi must not stitch plans that break it: it steers by
+    # phi & psi, exactly as steering the base skeleton by the conjunction does.
+    checked = 0
+    for phi in task.satisfied_by_all()[1:]:
+        once = steer_skeleton(task.skeleton, phi, vocabulary="labels")
+        assert once.replay_result.unconstrained, (task.name, phi)
+        for psi in task.constraining():
+            for replay in ("strict", "compositional"):
+                try:
+                    both = steer_skeleton(task.skeleton, f"({phi}) & ({psi})", vocabulary="labels", replay=replay)
+                except SteeringError:
+                    with pytest.raises(SteeringError):
+                        steer_skeleton(once.skeleton, psi, vocabulary="labels", replay=replay)
+                    continue
+                chained = steer_skeleton(once.skeleton, psi, vocabulary="labels", replay=replay)
+                assert chained.carried, (task.name, phi, psi, replay)
+                assert _same(chained.skeleton, both.skeleton), (task.name, phi, psi, replay)
+                checked += 1
+    assert checked, f"{task.name}: no pair steered"
+
+
+def test_carrying_a_preference_across_vocabularies_is_refused_with_the_fix() -> None:
+    # "true" carries into any vocabulary; a label formula cannot be conjoined with a formula over clusters.
+    t = Task("stack_cube")
+    everywhere, somewhere = t._seen()
+    label = somewhere[0]
+    once = steer_skeleton(t.skeleton, f"{label} | !{label}", vocabulary="labels")
+    assert once.replay_result.unconstrained
+    cluster = t.skeleton.alphabet.symbols[0]
+    with pytest.raises(SteeringError, match=r"written over one vocabulary"):
+        steer_skeleton(once.skeleton, f"F({cluster})", vocabulary="clusters")
+    after_true = steer_skeleton(steer_skeleton(t.skeleton, "true").skeleton, f"F({cluster})", vocabulary="clusters")
+    assert after_true.carried == ["true"]

@@ -19,6 +19,7 @@ from typing import Any
 
 from lerobot_restruct.logic import (
     DFA,
+    And,
     Formula,
     LTLfParseError,
     UnknownPropositionError,
@@ -54,6 +55,8 @@ class SteerResult:
         grounding: the label grounding report (``syntax="labels"``), else ``None``.
         translation: the VLM translator's result (``syntax="natural"``), else ``None``.
         timings: milliseconds spent per stage.
+        carried: earlier preferences of the input skeleton that left it unchanged and that this steering
+            conjoined with ``preference`` (see ``_pending_preferences``), in the standard syntax.
     """
 
     skeleton: Skeleton
@@ -67,6 +70,7 @@ class SteerResult:
     grounding: GroundingReport | None = None
     translation: Any = None
     timings: dict[str, float] = field(default_factory=dict)
+    carried: list[str] = field(default_factory=list)
 
     def summary(self, max_listed: int = 20) -> str:
         """A multi-line human-readable account (what ``lerobot-restruct steer`` prints).
@@ -75,6 +79,9 @@ class SteerResult:
         """
         r = self.replay_result
         lines = [f"preference read as: {self.syntax}", f"formula over clusters: {self.formula_text}"]
+        if self.carried:
+            lines.append("conjoined with the earlier preferences that left the skeleton unchanged: "
+                         + "; ".join(self.carried))
         if self.grounding is not None:
             lines += ["label grounding:"] + [f"  {ln}" for ln in self.grounding.lines()]
         if self.translation is not None:
@@ -175,6 +182,53 @@ def _parse_preference(
     )
 
 
+def _pending_preferences(skeleton: Skeleton) -> list[dict[str, Any]]:
+    """The steering records of ``skeleton`` that left it unchanged since the last steering that changed it.
+
+    A preference every representative trajectory satisfies returns the skeleton unchanged (so the actions stay the
+    base policy's), which means the skeleton does not encode it. A later steering's product then no longer carries
+    it: compositional replay could stitch plans that break it, and joined trajectories can too. So a later
+    steering conjoins the pending preferences with its own: steering by phi, then by psi, is steering by
+    ``phi & psi``, whether or not phi changed the skeleton.
+    """
+    history = skeleton.meta.get("steering")
+    pending: list[dict[str, Any]] = []
+    for record in history if isinstance(history, list) else []:
+        if not isinstance(record, dict):
+            continue
+        pending = [*pending, record] if record.get("unconstrained") else []
+    return pending
+
+
+def _carry_error(record: dict[str, Any], resolved: str) -> SteeringError:
+    return SteeringError(
+        f"this skeleton was steered by {record.get('preference')!r} (read as {record.get('syntax')}), which every "
+        "representative trajectory satisfies, so the skeleton does not encode it and a later steering must conjoin it; "
+        f"it cannot be conjoined with a preference read as {resolved}. Steer the base policy (policy.unsteer()) by "
+        "the conjunction of both preferences, written over one vocabulary"
+    )
+
+
+def _conjoin_pending(
+    formula: Formula, resolved: str, pending: list[dict[str, Any]], skeleton: Skeleton, labels: list[str]
+) -> tuple[Formula, list[str]]:
+    """``formula`` conjoined with the pending preferences (same vocabulary), and their texts."""
+    carried = []
+    for record in pending:
+        text = record.get("formula")
+        if not isinstance(text, str):
+            raise _carry_error(record, resolved)
+        try:
+            earlier, _ = _parse_preference(text, resolved, skeleton, "standard", labels)
+        except SteeringError as e:  # PreferenceError, GroundingError: a name of the other vocabulary
+            raise _carry_error(record, resolved) from e
+        if record.get("syntax") != resolved and atoms(earlier):  # "true" is the same in every vocabulary
+            raise _carry_error(record, resolved)
+        formula = And(earlier, formula)
+        carried.append(text)
+    return formula, carried
+
+
 @contextlib.contextmanager
 def _gc_paused() -> Iterator[None]:
     """Pause the cyclic garbage collector (restoring its state after).
@@ -247,7 +301,12 @@ def _steer_skeleton(
         except PreferenceError as e:
             if isinstance(e.__cause__, LTLfParseError):
                 vocabulary = "natural"
+    pending = _pending_preferences(skeleton)
+    carried: list[str] = []
+    parsed_text: str | None = None  # the preference over labels or clusters (standard syntax), before grounding
     if vocabulary == "natural":
+        if pending:  # the pending texts are over labels or clusters, the translation's formula over clusters
+            raise _carry_error(pending[0], "natural")
         if translator is None:
             from .translator import VLMTranslator
 
@@ -259,6 +318,9 @@ def _steer_skeleton(
     else:
         labels = known_labels(skeleton)
         formula, resolved = _parse_preference(preference, vocabulary, skeleton, notation, labels)
+        parsed_text = to_string(formula)
+        if pending:
+            formula, carried = _conjoin_pending(formula, resolved, pending, skeleton, labels)
         timings["parse"] = 1e3 * (time.perf_counter() - t0)
         if resolved == "labels":
             t1 = time.perf_counter()
@@ -310,11 +372,12 @@ def _steer_skeleton(
     # meta of the steered skeleton; add what only this layer knows.
     history = steered.meta.get("steering")
     if isinstance(history, list) and history and isinstance(history[-1], dict):
-        history[-1].update(preference=preference, syntax=resolved, formula_over_clusters=to_string(formula))
+        history[-1].update(preference=preference, syntax=resolved, formula=parsed_text,
+                           formula_over_clusters=to_string(formula), carried=carried)
     timings["total"] = 1e3 * (time.perf_counter() - t0)
     return SteerResult(skeleton=steered, formula=formula, formula_text=to_string(formula), dfa=dfa,
                        replay_result=result, syntax=resolved, base_skeleton=base, input_skeleton=skeleton,
-                       grounding=grounding, translation=translation, timings=timings)
+                       grounding=grounding, translation=translation, timings=timings, carried=carried)
 
 
 def base_skeleton_of(policy: Any) -> Skeleton:
