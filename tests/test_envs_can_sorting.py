@@ -19,6 +19,7 @@ from lerobot_restruct.envs.can_sorting import (
     achieved_mode,
 )
 from lerobot_restruct.envs.preferences import satisfies
+from lerobot_restruct.logic import evaluate, parse
 
 EPISODES_PER_MODE = 2  # 100 per mode in benchmarks/expert_rates.py
 
@@ -63,17 +64,19 @@ def test_labels_on_hand_set_states() -> None:
     for c in COLORS:
         env.set_free_pose(f"{c}_can_free", (*CAN_XY[c], CAN_HALF_H))
     env.forward()
-    assert env.current_labels == frozenset()
+    assert env.current_labels == {"gripper_open"}
     # Red can inside the blue bowl, green inside its own, blue still on the table.
     env.set_free_pose("red_can_free", (*BOWL_XY["blue"], CAN_HALF_H + 0.006))
     env.set_free_pose("green_can_free", (*(BOWL_XY["green"] + [0.01, 0.0]), CAN_HALF_H + 0.006))
     env.forward()
-    assert env.current_labels == {"red_in_blue_bowl", "green_in_green_bowl"}
+    assert env.current_labels == {"red_in_blue_bowl", "green_in_green_bowl", "gripper_open", "red_can_in_bowl",
+                                  "green_can_in_bowl", "blue_bowl_full", "green_bowl_full"}
     assert not env._compute_success()
     # A can on the rim (outside the inner radius) is not in the bowl.
     env.set_free_pose("blue_can_free", (*(BOWL_XY["red"] + [0.05, 0.0]), CAN_HALF_H + 0.03))
     env.forward()
     assert not any(lab.startswith("blue_in") for lab in env.current_labels)
+    assert "blue_can_in_bowl" not in env.current_labels and "red_bowl_full" not in env.current_labels
     env.set_free_pose("blue_can_free", (*BOWL_XY["red"], CAN_HALF_H + 0.006))
     env.forward()
     assert "blue_in_red_bowl" in env.current_labels and env._compute_success()
@@ -83,6 +86,52 @@ def test_labels_on_hand_set_states() -> None:
     env.forward()
     labels = env.current_labels
     assert {"holding_blue", "near_blue_can", "above_red_bowl"} <= labels and "blue_in_red_bowl" not in labels
+    assert "gripper_open" not in labels and "blue_can_in_bowl" not in labels
     assert not env._compute_success()
     state = env._environment_state()
     assert state.shape == (9,) and np.allclose(state[6:8], BOWL_XY["red"])
+
+
+def test_compound_labels_definitions_agree_with_the_labels_on_demonstrations() -> None:
+    # A definition (LTLf looks only forward) holds where its compound label p is about to hold: `!p & F p`.
+    # Measured on one demonstration per order and one of phi1's swapped mapping, for all nine pairs: on
+    # 10,339 of 10,341 frames (the other two: a frame between the release and the can resting in the bowl),
+    # and at the first frame exactly, so `F p` and `F definition` agree on every episode.
+    spec = get_task("can_sorting")
+    assert sorted(spec.label_definitions) == sorted(f"{c}_in_{b}_bowl" for c in COLORS for b in COLORS)
+    definitions = {label: parse(text) for label, text in spec.label_definitions.items()}
+    env = make_env("can_sorting")
+    runs = [rollout("can_sorting", mode, seed=100 + i, env=env) for i, mode in enumerate(MODES)]
+    swapped = lambda e: CanSortingExpert(e, "red_green_blue", np.random.default_rng(7), 0.1, PHI1_MAPPING)  # noqa: E731
+    runs.append(rollout("can_sorting", "red_green_blue", seed=7, env=env, expert=swapped))
+    frames = agreeing = 0
+    for r in runs:
+        assert r["success"]
+        trace = [set(x) for x in r["trace"]]
+        for label, definition in definitions.items():
+            held = [label in x for x in trace]
+            about_to = [not held[t] and any(held[t:]) for t in range(len(trace))]
+            truth = [evaluate(definition, trace[t:]) for t in range(len(trace))]
+            assert truth[0] == any(held), label  # trace level: F p iff F definition
+            frames += len(trace)
+            agreeing += sum(a == b for a, b in zip(truth, about_to, strict=True))
+    assert agreeing >= 0.995 * frames, f"{agreeing}/{frames}"
+    # The swapped pairs are shown by the swapped-mapping episode only: its definition holds there.
+    assert evaluate(definitions["red_in_blue_bowl"], [set(x) for x in runs[-1]["trace"]])
+    assert not any(evaluate(definitions["red_in_blue_bowl"], [set(x) for x in r["trace"]]) for r in runs[:-1])
+
+
+def test_label_definitions_are_checked_at_registration() -> None:
+    from lerobot_restruct.envs.registry import check_label_definitions
+
+    labels = ["a", "b", "c"]
+    check_label_definitions({"a": "F(b & X c)", "b": "c"}, labels, "t")
+    with pytest.raises(ValueError, match="not one of its labels"):
+        check_label_definitions({"d": "a"}, labels, "t")
+    with pytest.raises(ValueError, match="does not parse"):
+        check_label_definitions({"a": "F(b &"}, labels, "t")
+    with pytest.raises(ValueError, match="does not parse"):  # over the task's labels only
+        check_label_definitions({"a": "F d"}, labels, "t")
+    with pytest.raises(ValueError, match="circular: a -> b -> a"):
+        check_label_definitions({"a": "F b", "b": "G a"}, labels, "t")
+    assert get_task("stack_cube").label_definitions == {}

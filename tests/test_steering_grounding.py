@@ -188,3 +188,40 @@ def test_counts_after_a_split_are_derived_exactly() -> None:
     cnt.refined(sk, child, "c3")
     assert cnt(child) == stored_label_counts(child)
     assert set(cnt(child)[0]) == set(child.alphabet.symbols) and "c3" not in cnt(child)[0]
+
+
+def test_a_label_on_no_frame_with_a_definition_is_rewritten_through_it() -> None:
+    # yellow_on_green holds on no frame; defined over labels that do, it grounds through them (recursively:
+    # the definition names another label on no frame, defined in turn), and the report says so.
+    sk = make_skeleton()
+    definitions = {"yellow_on_green": "F(gripper_closed & X shown_later)", "shown_later": "red_on_green"}
+    sk.meta["label_definitions"] = {"yellow_on_green": definitions["yellow_on_green"]}
+    with pytest.raises(GroundingError, match="shown_later"):  # names a label the skeleton does not know
+        ground_labels("F yellow_on_green", sk)
+    sk.meta["label_definitions"] = {"yellow_on_green": "F(gripper_closed & X red_on_green)"}
+    f, _, report = ground_labels("F yellow_on_green", sk)  # from the skeleton's meta: no task name needed
+    assert report.rewritten == {"yellow_on_green": "F(gripper_closed & (X red_on_green))"}
+    assert set(report.labels) == {"gripper_closed", "red_on_green"}
+    assert "yellow_on_green" in report.lines()[0] and "rewritten through its definition" in report.lines()[0]
+    assert report.to_json()["rewritten"] == report.rewritten
+    g, _, by_arg = ground_labels("F yellow_on_green", make_skeleton(), definitions={
+        "yellow_on_green": "F(gripper_closed & X red_on_green)"})
+    assert g == f and by_arg.rewritten == report.rewritten
+    # A label that holds on some frame is grounded by majority, not rewritten.
+    _, _, kept = ground_labels("F red_on_green", sk, definitions={"red_on_green": "gripper_closed"})
+    assert kept.rewritten == {} and set(kept.labels) == {"red_on_green"}
+
+
+def test_a_definition_over_labels_on_no_frame_keeps_the_clear_error() -> None:
+    sk = make_skeleton()
+    sk.meta["label_definitions"] = {"red_on_green": "yellow_on_green", "yellow_on_green": "F red_on_green"}
+    with pytest.raises(GroundingError, match="circular"):
+        ground_labels("F yellow_on_green & F red_on_green", sk, definitions={"yellow_on_green": "F yellow_on_green"})
+    with pytest.raises(GroundingError, match="task label 'yellow_on_green' holds on no frame of any cluster"):
+        ground_labels("F yellow_on_green", sk, definitions={"blue_on_green": "yellow_on_green"})
+    # The definition names another known label on no frame that has no definition: the error names that one.
+    sk = make_skeleton()
+    for row in sk.label_table.values():
+        row["purple_on_green"] = 0.0
+    with pytest.raises(GroundingError, match="task label 'purple_on_green' holds on no frame of any cluster"):
+        ground_labels("F yellow_on_green", sk, definitions={"yellow_on_green": "F(gripper_closed & purple_on_green)"})

@@ -9,9 +9,21 @@ Success (whatever the mapping): every can rests, released, inside a bowl, one ca
 preference phi1 asks for a mapping that is never demonstrated (red can into the blue bowl and blue can
 into the red bowl): compositional generalisation from demonstrated pick and place behaviours.
 
-Labels, per can ``c`` and bowl ``b`` (colours red, green, blue): ``near_<c>_can`` (TCP within 5 cm of
-the can), ``holding_<c>`` (both pads touch the can and it is lifted off the table), ``above_<b>_bowl``
-(TCP over the bowl), ``<c>_in_<b>_bowl`` (the can rests in the bowl, released).
+Labels, per can ``c`` and bowl ``b`` (colours red, green, blue). Primitive, each naming one thing, so that
+every demonstration shows each of them: ``near_<c>_can`` (TCP within 5 cm of the can), ``holding_<c>``
+(both pads touch the can and it is lifted off the table), ``above_<b>_bowl`` (TCP over the bowl),
+``gripper_open`` (pads more than 6 cm apart: wider than a can), ``<c>_can_in_bowl`` (the can rests in some
+bowl, released), ``<b>_bowl_full`` (some can rests in the bowl). Compound: ``<c>_in_<b>_bowl`` (the can
+rests in the bowl, released), which names a pair; demonstrations show only ``c == b``.
+
+``label_definitions`` defines each compound label over primitives, so that steering can ground a pair no
+demonstration shows (``red_in_blue_bowl``) through parts they do show (grasping the red can; opening the
+gripper over the blue bowl). LTLf looks only forward, so a definition says "this step on, the can is put
+there": ``<c>_in_<b>_bowl`` := ``F(holding_<c> & (!gripper_open U (gripper_open & above_<b>_bowl)))``
+(the can is held, and the gripper next opens over that bowl). On the demonstrations it holds exactly on
+the frames before the label's onset (``!p & F p``, ``tests/test_envs_can_sorting.py`` measures it), so a
+formula ``F(... p ...)`` over it asks for the same placement; inside a conjunction with labels that hold
+already (phi1's ``green_in_green_bowl``), the placements it names must still be ahead.
 
 ``environment_state`` = ``[red can xyz, green can xyz, blue can xyz]`` (9 values).
 """
@@ -20,7 +32,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -32,6 +44,7 @@ CAN_XY = {"red": np.array([-0.12, -0.15]), "green": np.array([-0.12, 0.0]), "blu
 BOWL_XY = {"blue": np.array([0.15, -0.15]), "red": np.array([0.15, 0.0]), "green": np.array([0.15, 0.15])}
 CAN_R, CAN_HALF_H = 0.022, 0.04
 BOWL_R = 0.055  # inner radius of a bowl's rim
+OPEN = 0.06  # gripper_open: pads farther apart than this (a can is 4.4 cm wide, fully open is 9 cm)
 JITTER = 0.02  # can start positions: uniform in +-JITTER (m) around CAN_XY
 NEAR = 0.05
 MODES = ["_".join(p) for p in itertools.permutations(COLORS)]
@@ -65,8 +78,17 @@ class CanSortingEnv(TabletopEnv):
         [f"near_{c}_can" for c in COLORS]
         + [f"holding_{c}" for c in COLORS]
         + [f"above_{b}_bowl" for b in COLORS]
+        + ["gripper_open"]
+        + [f"{c}_can_in_bowl" for c in COLORS]
+        + [f"{b}_bowl_full" for b in COLORS]
         + [f"{c}_in_{b}_bowl" for c in COLORS for b in COLORS]
     )
+    # Compound labels over primitives (the module docstring says why this form).
+    label_definitions: ClassVar[dict[str, str]] = {
+        f"{c}_in_{b}_bowl": f"F(holding_{c} & (!gripper_open U (gripper_open & above_{b}_bowl)))"
+        for c in COLORS
+        for b in COLORS
+    }
     modes = MODES
     env_state_dim = 9
     default_max_episode_steps = 300
@@ -122,10 +144,12 @@ class CanSortingEnv(TabletopEnv):
                 labels.add(f"holding_{c}")
             for b in COLORS:
                 if self.in_bowl(c, b):
-                    labels.add(f"{c}_in_{b}_bowl")
+                    labels.update((f"{c}_in_{b}_bowl", f"{c}_can_in_bowl", f"{b}_bowl_full"))
         for b in COLORS:
             if np.linalg.norm(tcp[:2] - BOWL_XY[b]) < BOWL_R:
                 labels.add(f"above_{b}_bowl")
+        if self.opening > OPEN:
+            labels.add("gripper_open")
         return labels
 
     def _compute_success(self) -> bool:

@@ -288,6 +288,10 @@ def generate_dataset(
 
         if task in RELATIVE_FEATURE_TASKS:
             write_relative_feature_map(str(tmp), task)
+        if spec.label_definitions:  # compound labels over primitives, for steering (skeleton.meta at extraction)
+            from ..skeleton.dataset import write_label_definitions
+
+            write_label_definitions(tmp, spec.label_definitions)
         if root.exists():  # an empty folder: replace it
             root.rmdir()
         os.replace(tmp, root)

@@ -51,6 +51,10 @@ class TaskSpec:
         action_dim: length of the action.
         env_class: the gymnasium env class.
         gym_id: the registered gym id.
+        label_definitions: compound task labels defined as LTLf formula text over other labels (the env
+            class's ``label_definitions``, checked at registration). Steering grounds a label that holds on
+            no demonstrated frame through its definition (``steering.grounding``); ``generate`` stores them
+            in the dataset, extraction in ``skeleton.meta["label_definitions"]``.
     """
 
     name: str
@@ -67,6 +71,7 @@ class TaskSpec:
     env_class: type[gym.Env] | None = None
     gym_id: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    label_definitions: dict[str, str] = field(default_factory=dict)
 
     def mode_index(self, mode: str) -> int:
         """Index of ``mode`` in :attr:`modes` (the value stored as ``expert_mode`` in datasets)."""
@@ -111,6 +116,8 @@ def register_task(
         if p.mode is not None and p.mode not in env_class.modes:
             raise ValueError(f"task {name!r}: preference {p.name} selects unknown mode {p.mode!r}")
     use_yaw = bool(getattr(env_class, "use_yaw", False))
+    definitions = dict(getattr(env_class, "label_definitions", None) or {})
+    check_label_definitions(definitions, list(env_class.labels), name)
     spec = TaskSpec(
         name=name,
         description=env_class.description,
@@ -126,6 +133,7 @@ def register_task(
         env_class=env_class,
         gym_id=gym_id_for(name),
         extra=dict(extra or {}),
+        label_definitions=definitions,
     )
     TASKS[name] = spec
     if spec.gym_id not in gym.registry:
@@ -136,6 +144,29 @@ def register_task(
 
     register_env_config(spec)
     return spec
+
+
+def check_label_definitions(definitions: dict[str, str], labels: list[str], task: str) -> None:
+    """Each defined label is a task label, each definition parses over the task's labels, none is circular."""
+    from ..logic import LTLfParseError, UnknownPropositionError, atoms, parse  # local: not needed to list tasks
+
+    uses: dict[str, frozenset[str]] = {}
+    for label, text in definitions.items():
+        if label not in labels:
+            raise ValueError(f"task {task!r}: label_definitions defines {label!r}, which is not one of its labels")
+        try:
+            uses[label] = atoms(parse(text, syntax="standard", alphabet=labels))
+        except (LTLfParseError, UnknownPropositionError) as e:  # say which definition it was
+            raise ValueError(f"task {task!r}: the definition of {label!r} ({text!r}) does not parse: {e}") from e
+
+    def visit(label: str, path: tuple[str, ...]) -> None:
+        if label in path:
+            raise ValueError(f"task {task!r}: label_definitions are circular: {' -> '.join((*path, label))}")
+        for used in uses.get(label, ()):
+            visit(used, (*path, label))
+
+    for label in uses:
+        visit(label, ())
 
 
 def get_task(name: str) -> TaskSpec:

@@ -48,6 +48,24 @@ def label_names(features: dict[str, dict[str, Any]]) -> list[str]:
     return [str(n) for n in names or []]
 
 
+LABEL_DEFINITIONS_FILE = "restruct_labels.json"  # beside info.json: {"version": 1, "definitions": {label: LTLf}}
+
+
+def write_label_definitions(root: str | Path, definitions: dict[str, str]) -> Path:
+    """Store compound task labels' definitions (LTLf text over other labels) in the dataset at ``root``."""
+    path = Path(root).expanduser() / "meta" / LABEL_DEFINITIONS_FILE
+    path.write_text(json.dumps({"version": 1, "definitions": dict(definitions)}, indent=1))
+    return path
+
+
+def read_label_definitions(root: str | Path) -> dict[str, str]:
+    """The dataset's label definitions (``write_label_definitions``); empty when it declares none."""
+    path = Path(root).expanduser() / "meta" / LABEL_DEFINITIONS_FILE
+    if not path.is_file():
+        return {}
+    return {str(k): str(v) for k, v in json.loads(path.read_text()).get("definitions", {}).items()}
+
+
 def image_key(features: dict[str, dict[str, Any]]) -> str | None:
     """The camera feature extraction reads: a preferred name if present, else the first by name."""
     images = [k for k, v in features.items() if v.get("dtype") in ("image", "video")]

@@ -14,7 +14,12 @@ ground-truth labels are stored: while some trajectory gets a different verdict, 
 preference on their labels wherever the stored labels allow it. A label that holds on no
 demonstrated frame cannot be grounded (``GroundingError``) unless the preference only
 forbids it (every occurrence under a negation): then it grounds to ``false``, which is
-exact on every demonstrated frame.
+exact on every demonstrated frame. A label that holds on no demonstrated frame but has a
+definition (``TaskSpec.label_definitions``, stored in ``skeleton.meta["label_definitions"]``
+at extraction: LTLf over other labels, e.g. can_sorting's ``red_in_blue_bowl`` over grasping
+the red can and opening the gripper over the blue bowl) is first rewritten through it,
+recursively, so a pair no demonstration shows grounds through parts they do show; the report
+says which labels were rewritten and to what.
 
 Semantics (the approximation the paper makes, written out): on the task-label trace a
 label ``p`` holds at step ``t`` iff ``p`` is in the frame's label set, and several labels
@@ -40,7 +45,22 @@ from dataclasses import dataclass, field
 from itertools import chain
 from typing import Any
 
-from lerobot_restruct.logic import Atom, Bottom, Formula, Iff, Implies, Not, Or, atoms, evaluate, next_free, parse
+from lerobot_restruct.logic import (
+    Atom,
+    Bottom,
+    Formula,
+    Iff,
+    Implies,
+    LTLfParseError,
+    Not,
+    Or,
+    UnknownPropositionError,
+    atoms,
+    evaluate,
+    next_free,
+    parse,
+    to_string,
+)
 from lerobot_restruct.logic.ast import substitute_atoms
 from lerobot_restruct.skeleton import Skeleton, SkeletonError, refine_cluster
 
@@ -82,10 +102,12 @@ class GroundingReport:
     notes: list[str] = field(default_factory=list)
     checked: int = 0
     disagreeing: list[int] = field(default_factory=list)
+    rewritten: dict[str, str] = field(default_factory=dict)
 
     def lines(self) -> list[str]:
         """Human-readable summary, one line per label and note."""
-        out = []
+        out = [f"{lab} holds on no demonstrated frame: rewritten through its definition to {text}"
+               for lab, text in self.rewritten.items()]
         for g in self.labels.values():
             fr = ", ".join(f"{c} {100 * g.fractions.get(c, 0.0):.0f}%" for c in g.clusters)
             pr = "" if g.precision is None else f"; precision {g.precision:.2f}, recall {g.recall:.2f}"
@@ -107,6 +129,7 @@ class GroundingReport:
             "notes": list(self.notes),
             "checked": self.checked,
             "disagreeing": list(self.disagreeing),
+            "rewritten": dict(self.rewritten),
         }
 
 
@@ -236,6 +259,33 @@ def atom_polarities(f: Formula, sign: int = 1) -> dict[str, set[int]]:
     return out
 
 
+def rewrite_through_definitions(
+    formula: Formula, definitions: dict[str, str], observed: set[str], labels_known: list[str]
+) -> tuple[Formula, dict[str, str]]:
+    """Replace each label that holds on no frame (not in ``observed``) and has a definition by it, recursively.
+
+    Returns the rewritten formula and, per rewritten label of ``formula``, its definition with every such
+    label inside rewritten too (standard syntax). A definition is read over ``labels_known``.
+    """
+    expanded: dict[str, Formula] = {}
+
+    def expand(label: str, path: tuple[str, ...]) -> Formula:
+        if label in path:
+            raise GroundingError(f"the label definitions are circular: {' -> '.join((*path, label))}", label=label)
+        if label not in expanded:
+            try:
+                body = parse(definitions[label], syntax="standard", alphabet=labels_known)
+            except (LTLfParseError, UnknownPropositionError) as e:
+                raise GroundingError(f"the definition of task label {label!r} ({definitions[label]!r}) cannot be "
+                                     f"read over this skeleton's labels: {e}", label=label) from e
+            expanded[label] = substitute_atoms(body, {a: expand(a, (*path, label)) for a in atoms(body)
+                                                      if a not in observed and a in definitions})
+        return expanded[label]
+
+    targets = {a: expand(a, ()) for a in sorted(atoms(formula)) if a not in observed and a in definitions}
+    return substitute_atoms(formula, targets), {a: to_string(f) for a, f in targets.items()}
+
+
 # ---------------------------------------------------------------------------------------
 # Grounding
 # ---------------------------------------------------------------------------------------
@@ -245,6 +295,7 @@ def ground_labels(
     threshold: float = 0.5,
     max_refinements: int = 8,
     labels_known: list[str] | None = None,
+    definitions: dict[str, str] | None = None,
 ) -> tuple[Any, Skeleton, GroundingReport]:
     """Ground a formula over task labels to one over clusters (see the module docstring).
 
@@ -256,14 +307,16 @@ def ground_labels(
         max_refinements: at most this many extra splits to make the grounded formula agree
             with the label formula on the representative trajectories (0: none).
         labels_known: ``known_labels(skeleton)`` when the caller has it already.
+        definitions: compound labels' definitions, LTLf text over other labels (default: the
+            skeleton's ``meta["label_definitions"]``); a label on no frame is rewritten through its own.
 
     Returns:
         ``(formula over clusters, skeleton, report)``; the skeleton is a refined copy when a
         cluster had to be split, else the given one.
 
     Raises:
-        GroundingError: a label holds on no frame of any cluster (the message lists the
-            labels that can be grounded), or a split is needed but the skeleton stores no
+        GroundingError: a label (after rewriting through definitions) holds on no frame of any
+            cluster (the message lists the labels that can be grounded), or a split is needed but the skeleton stores no
             per-frame labels to split by.
     """
     if not 0.0 < threshold <= 1.0:
@@ -273,10 +326,14 @@ def ground_labels(
     cnt = _Counts()
     if isinstance(formula, str):
         formula = parse(formula, syntax="auto", alphabet=labels_known)
-    wanted = sorted(set(atoms(formula)))
     base_fractions = label_fractions(skeleton, cnt(skeleton))
     groundable = [lab for lab in labels_known if any(r.get(lab, 0.0) > 0 for r in base_fractions.values())]
     report = GroundingReport(threshold=threshold)
+    if definitions is None:
+        definitions = dict(skeleton.meta.get("label_definitions") or {})
+    if definitions:
+        formula, report.rewritten = rewrite_through_definitions(formula, definitions, set(groundable), labels_known)
+    wanted = sorted(set(atoms(formula)))
     refined_sk = skeleton
     polarity = atom_polarities(formula)
     never: set[str] = set()

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..dataset import image_key, load_dataset_episodes
+from ..dataset import image_key, load_dataset_episodes, read_label_definitions
 from ..skeleton import Skeleton
 from .config import ExtractionConfig
 from .features import check_map_matches, read_feature_map
@@ -53,7 +53,12 @@ def extract_from_dataset(
     if config.feature_type == "image":
         info = json.loads((Path(root).expanduser() / "meta" / "info.json").read_text())
         feature_keys = [str(image_key(info.get("features", {})))]
-    return extract(eps, config, feature_keys, label_names or None, progress, dataset=dataset, feature_map=fmap).skeleton
+    skeleton = extract(eps, config, feature_keys, label_names or None, progress, dataset=dataset,
+                       feature_map=fmap).skeleton
+    definitions = read_label_definitions(root)
+    if definitions:  # steering grounds a compound label no frame shows through these, without the task spec
+        skeleton.meta["label_definitions"] = definitions
+    return skeleton
 
 
 def _key_dims(root: str | Path, keys: Sequence[str]) -> list[int]:
