@@ -1,6 +1,6 @@
 """``ExtractionConfig``: every setting of skeleton extraction, ENAP's defaults where ENAP has one.
 
-Stdlib dataclasses of JSON-able scalars, one nested group per stage (``alphabet``, ``rnn``, ``lstar``,
+Dataclasses of JSON-able scalars, one nested group per stage (``alphabet``, ``rnn``, ``lstar``,
 ``representatives``, ``image``, ``encoder``), so that draccus encodes it as the nested field
 ``RestructConfig.extraction`` of the policy's ``config.json`` and ``lerobot-train`` takes
 ``--policy.extraction.alphabet.noise_frames=nearest``. Why the defaults are what they are (and what the
