@@ -8,6 +8,7 @@ same message wherever it comes from. Stdlib only: every layer may import it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import typing
 from typing import Any, Literal, get_args, get_origin
 
@@ -32,17 +33,20 @@ def check_literal(value: Any, literal_type: Any, name: str) -> None:
         raise ValueError(f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}")
 
 
+@functools.cache
+def _literal_fields(cls: type) -> tuple[tuple[str, Any], ...]:
+    """The ``Literal``-typed fields of the dataclass ``cls`` and their types; resolved once per class, since
+    ``typing.get_type_hints`` evaluates every annotation again (milliseconds, on each steering call)."""
+    hints = typing.get_type_hints(cls)
+    fields = [(f.name, hints.get(f.name)) for f in dataclasses.fields(cls)]
+    return tuple((name, hint) for name, hint in fields if hint is not None and (
+        get_origin(hint) is Literal or any(get_origin(a) is Literal for a in get_args(hint))))
+
+
 def check_literal_fields(obj: Any, prefix: str = "") -> None:
     """:func:`check_literal` on every ``Literal``-typed field of the dataclass ``obj`` (``prefix`` names it)."""
-    hints = typing.get_type_hints(type(obj))
-    for f in dataclasses.fields(obj):
-        hint = hints.get(f.name)
-        if hint is None:
-            continue
-        is_literal = get_origin(hint) is Literal or any(get_origin(a) is Literal for a in get_args(hint))
-        if not is_literal:
-            continue
-        value = getattr(obj, f.name)
+    for name, hint in _literal_fields(type(obj)):
+        value = getattr(obj, name)
         if value is None and type(None) in get_args(hint):
             continue
-        check_literal(value, hint, f"{prefix}{f.name}")
+        check_literal(value, hint, f"{prefix}{name}")
