@@ -225,3 +225,14 @@ def test_a_definition_over_labels_on_no_frame_keeps_the_clear_error() -> None:
         row["purple_on_green"] = 0.0
     with pytest.raises(GroundingError, match="task label 'purple_on_green' holds on no frame of any cluster"):
         ground_labels("F yellow_on_green", sk, definitions={"yellow_on_green": "F(gripper_closed & purple_on_green)"})
+
+
+def test_steer_output_says_which_labels_were_rewritten() -> None:
+    from lerobot_restruct.steering import steer_skeleton
+
+    sk = make_skeleton()
+    sk.meta["label_definitions"] = {"yellow_on_green": "F(gripper_closed & X red_on_green)"}
+    result = steer_skeleton(sk, "F yellow_on_green", vocabulary="labels")
+    assert result.grounding is not None and "yellow_on_green" in result.grounding.rewritten
+    assert ("yellow_on_green holds on no demonstrated frame: rewritten through its definition to "
+            "F(gripper_closed & (X red_on_green))") in result.summary()
