@@ -13,6 +13,8 @@ class and its processors are loaded by LeRobot's own factory.
 from __future__ import annotations
 
 import contextlib
+import copy
+import json
 import numbers
 import re
 import statistics
@@ -139,6 +141,48 @@ def check_policy_fits_task(config: Any, task: Any, skeleton: Any = None) -> None
     hint = (f"evaluate it on {' or '.join(fits)}" if fits else "no task of the suite fits it")
     raise EvalError(f"the policy does not fit the task {spec.name}: {'; '.join(problems)}. It was made for "
                     f"another task: {hint}, or train a policy on {spec.name}'s demonstrations.")
+
+
+def _saved_action_feature(config: Any) -> Any:
+    """The action feature in the checkpoint's own ``config.json``, or ``None`` (no local checkpoint, no action).
+
+    ``make_policy(cfg, env_cfg=...)`` replaces ``config.output_features`` with the env's, so the config in hand
+    no longer says what action the checkpoint was trained for.
+    """
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    path = getattr(config, "pretrained_path", None)
+    config_json = Path(path) / "config.json" if path else None
+    if config_json is None or not config_json.is_file():
+        return None
+    try:
+        shape = json.loads(config_json.read_text())["output_features"]["action"]["shape"]
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError):
+        return None
+    return PolicyFeature(type=FeatureType.ACTION, shape=tuple(shape))
+
+
+def refuse_policy_of_another_task(config: Any) -> None:
+    """Exit with :func:`check_policy_fits_task`'s message when ``lerobot-eval`` builds a policy for another task.
+
+    Runs in ``RestructPolicy.__init__``. It acts only when the config's action feature names a task, which
+    is when ``make_policy(cfg, env_cfg=<a suite env config>)`` filled it from the env
+    (``envs.configs.TaskActionFeature``); otherwise it does nothing. It ends the run with ``SystemExit`` (the
+    message, no traceback): ``lerobot-eval`` catches nothing, and a traceback through its frames would bury the
+    one paragraph that says what to do.
+    """
+    outputs = getattr(config, "output_features", None) or {}
+    task = getattr(outputs.get("action"), "task", "")
+    if not task:
+        return
+    checkpoint_config = copy.copy(config)  # the checkpoint's features, without touching the policy's config
+    saved_action = _saved_action_feature(config)
+    if saved_action is not None:
+        checkpoint_config.output_features = {**outputs, "action": saved_action}
+    try:
+        check_policy_fits_task(checkpoint_config, task)
+    except EvalError as e:
+        raise SystemExit(f"lerobot-eval --env.type={task}: {e}") from None
 
 
 def load_policy(path: str, device: str = "cpu") -> tuple[Any, Any, Any]:

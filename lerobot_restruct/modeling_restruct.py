@@ -78,6 +78,9 @@ class RestructPolicy(PreTrainedPolicy):
             )
         super().__init__(config)
         config.validate_features()
+        from .evaluate import refuse_policy_of_another_task  # lazy: an upper layer, as steering
+
+        refuse_policy_of_another_task(config)  # lerobot-eval --env.type=<task>: a policy of another task stops here
         self.config = config
         # ``skeleton``: the already-parsed form of ``config.skeleton`` (with_skeleton passes it, so
         # steering does not parse back the JSON it just wrote).

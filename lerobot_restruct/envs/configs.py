@@ -9,6 +9,9 @@ One dataclass per task, made from its ``TaskSpec`` by :func:`register_env_config
 * ``observation_height`` / ``observation_width``: size of the camera image.
 * ``terminate_on_success``: end an episode at its first successful step (LeRobot's eval counts a
   rollout as successful if any step reports ``is_success``).
+
+The env's action feature is a :class:`TaskActionFeature`, which names the task: it is how a
+restruct policy that ``lerobot-eval`` builds learns which task it will run on (see that class).
 """
 
 from __future__ import annotations
@@ -21,6 +24,19 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
 
 OBS_TYPES = ("state", "pixels_state")
+
+
+@dataclass
+class TaskActionFeature(PolicyFeature):
+    """The action feature of a suite env, with the name of its task.
+
+    ``make_policy(cfg, env_cfg=...)`` (what ``lerobot-eval`` calls) puts the env's action feature, this very
+    object, into the policy config's ``output_features`` before it builds the policy; it is the only thing of the
+    env a policy sees there. ``RestructPolicy`` reads ``task`` from it to refuse a checkpoint made for another
+    task before the first step (``evaluate.refuse_policy_of_another_task``).
+    """
+
+    task: str = ""
 
 
 @dataclass
@@ -52,7 +68,7 @@ class RestructEnvConfig(EnvConfig):
         if self.obs_type not in OBS_TYPES:
             raise ValueError(f"{self.task_name}: obs_type must be one of {OBS_TYPES}, got {self.obs_type!r}")
         self.features = {
-            ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(self.action_dim,)),
+            ACTION: TaskActionFeature(type=FeatureType.ACTION, shape=(self.action_dim,), task=self.task_name),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(self.state_dim,)),
             "environment_state": PolicyFeature(type=FeatureType.ENV, shape=(self.env_state_dim,)),
         }
