@@ -15,11 +15,8 @@ preference on their labels wherever the stored labels allow it. A label that hol
 demonstrated frame cannot be grounded (``GroundingError``) unless the preference only
 forbids it (every occurrence under a negation): then it grounds to ``false``, which is
 exact on every demonstrated frame. A label that holds on no demonstrated frame but has a
-definition (``TaskSpec.label_definitions``, stored in ``skeleton.meta["label_definitions"]``
-at extraction: LTLf over other labels, e.g. can_sorting's ``red_in_blue_bowl`` over grasping
-the red can and opening the gripper over the blue bowl) is first rewritten through it,
-recursively, so a pair no demonstration shows grounds through parts they do show; the report
-says which labels were rewritten and to what.
+definition is first rewritten through it (``rewriting.py``); the report says which labels were
+rewritten and to what.
 
 Semantics (the approximation the paper makes, written out): on the task-label trace a
 label ``p`` holds at step ``t`` iff ``p`` is in the frame's label set, and several labels
@@ -38,33 +35,18 @@ still judged on the ground-truth labels, never on this grounding.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from itertools import chain
 from typing import Any
 
-from lerobot_restruct.logic import (
-    Atom,
-    Bottom,
-    Formula,
-    Iff,
-    Implies,
-    LTLfParseError,
-    Not,
-    Or,
-    UnknownPropositionError,
-    atoms,
-    evaluate,
-    next_free,
-    parse,
-    to_string,
-)
+from lerobot_restruct.logic import Bottom, atoms, evaluate, next_free, parse
 from lerobot_restruct.logic.ast import substitute_atoms
 from lerobot_restruct.skeleton import Skeleton, SkeletonError, refine_cluster
 
-from .errors import GroundingError, SteeringError
+from .errors import GroundingError
+from .rewriting import atom_polarities, disjunction, rewrite_through_definitions
 
 
 @dataclass
@@ -218,72 +200,6 @@ def label_fractions(
             if sym not in table and size[sym] > 0:
                 table[sym] = {lab: n / size[sym] for lab, n in count[sym].items()}
     return table
-
-
-# ---------------------------------------------------------------------------------------
-# Formula rewriting
-# ---------------------------------------------------------------------------------------
-def disjunction(symbols: Iterable[str]) -> Formula:
-    """The formula ``s1 | (s2 | ...)`` over the given symbols (at least one)."""
-    names = list(symbols)
-    if not names:
-        raise SteeringError("a disjunction needs at least one symbol")
-    return functools.reduce(lambda acc, name: Or(acc, Atom(name)), names[1:], Atom(names[0]))
-
-
-def atom_polarities(f: Formula, sign: int = 1) -> dict[str, set[int]]:
-    """For each atom, the polarities (+1, -1) of its occurrences: -1 under an odd number of negations.
-
-    ``a -> b`` negates ``a``; both sides of ``<->`` occur with both signs; the temporal operators
-    (``X WX F G U R W``) are monotone in their operands, so they keep the sign.
-    """
-    out: dict[str, set[int]] = {}
-
-    def walk(g: Formula, s: int) -> None:
-        if isinstance(g, Atom):
-            out.setdefault(g.name, set()).add(s)
-        elif isinstance(g, Not):
-            walk(g.operand, -s)
-        elif isinstance(g, Implies):
-            walk(g.left, -s)
-            walk(g.right, s)
-        elif isinstance(g, Iff):
-            for side in (g.left, g.right):
-                walk(side, s)
-                walk(side, -s)
-        else:  # the other operators (& | X WX F G U R W) are monotone in every operand
-            for child in g.children():
-                walk(child, s)
-
-    walk(f, sign)
-    return out
-
-
-def rewrite_through_definitions(
-    formula: Formula, definitions: dict[str, str], observed: set[str], labels_known: list[str]
-) -> tuple[Formula, dict[str, str]]:
-    """Replace each label that holds on no frame (not in ``observed``) and has a definition by it, recursively.
-
-    Returns the rewritten formula and, per rewritten label of ``formula``, its definition with every such
-    label inside rewritten too (standard syntax). A definition is read over ``labels_known``.
-    """
-    expanded: dict[str, Formula] = {}
-
-    def expand(label: str, path: tuple[str, ...]) -> Formula:
-        if label in path:
-            raise GroundingError(f"the label definitions are circular: {' -> '.join((*path, label))}", label=label)
-        if label not in expanded:
-            try:
-                body = parse(definitions[label], syntax="standard", alphabet=labels_known)
-            except (LTLfParseError, UnknownPropositionError) as e:
-                raise GroundingError(f"the definition of task label {label!r} ({definitions[label]!r}) cannot be "
-                                     f"read over this skeleton's labels: {e}", label=label) from e
-            expanded[label] = substitute_atoms(body, {a: expand(a, (*path, label)) for a in atoms(body)
-                                                      if a not in observed and a in definitions})
-        return expanded[label]
-
-    targets = {a: expand(a, ()) for a in sorted(atoms(formula)) if a not in observed and a in definitions}
-    return substitute_atoms(formula, targets), {a: to_string(f) for a, f in targets.items()}
 
 
 # ---------------------------------------------------------------------------------------
