@@ -101,3 +101,20 @@ def test_lerobot_eval_runs_a_restruct_checkpoint_on_its_task(stack_cube_checkpoi
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert "does not fit" not in proc.stderr
     assert json.loads((out_dir / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+
+
+def test_make_policy_with_a_suite_env_checks_the_task(stack_cube_checkpoint: Path) -> None:
+    """The hook in-process: make_policy(cfg, env_cfg=...) is where lerobot-eval's policy meets the env."""
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.envs.configs import EnvConfig
+    from lerobot.policies.factory import make_policy
+
+    def policy_config() -> PreTrainedConfig:
+        cfg = PreTrainedConfig.from_pretrained(stack_cube_checkpoint)
+        cfg.pretrained_path = stack_cube_checkpoint
+        return cfg
+
+    with pytest.raises(SystemExit, match="the policy does not fit the task skill_chain: its skeleton's grounding"):
+        make_policy(policy_config(), env_cfg=EnvConfig.get_choice_class("skill_chain")())
+    policy = make_policy(policy_config(), env_cfg=EnvConfig.get_choice_class("stack_cube")())
+    assert policy.config.output_features["action"].task == "stack_cube"
