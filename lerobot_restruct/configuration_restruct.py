@@ -21,17 +21,28 @@ logger = logging.getLogger(__name__)
 
 AttentionKeys = Literal["state_action", "state", "distance"]
 EntryLists = Literal["own", "with_loop"]
-DeadEndEdge = Literal["previous", "entering"]
 BCLoss = Literal["mse", "l1"]
 
-# Options a config.json may still hold, each with the only value it can be dropped at, and why it went
-# (their measurements stay in BENCHMARKS.md, "RestructConfig options: where their defaults were measured").
-RETIRED_OPTIONS: dict[str, tuple[Any, str]] = {
-    "n_action_steps": (1, "restruct acts one step at a time (the PMM state advances every step)"),
+RETRAIN = "retrain the policy without it, or use the release it was trained with"
+
+# Options a config.json may still hold, each with the only value it can be dropped at, why it went, and what
+# to do with a checkpoint that has another value (their measurements stay in BENCHMARKS.md, "RestructConfig
+# options: where their defaults were measured").
+RETIRED_OPTIONS: dict[str, tuple[Any, str, str]] = {
+    "n_action_steps": (1, "restruct acts one step at a time (the PMM state advances every step)", RETRAIN),
     "controller_state_keys": (
         [],
         "the controller sees only the skeleton's features and the cameras (the env state in the controller "
         "measured worse on skill_chain)",
+        RETRAIN,
+    ),
+    "dead_end_edge": (
+        "previous",
+        "once tracking enters a state without outgoing edges, the edge the rollout was on keeps acting (the "
+        "edge that led there, 'entering', measured worse on steered peg_insert)",
+        # Training never read it: the same weights run with the kept behaviour.
+        "set it to 'previous' in config.json to run these weights with the kept behaviour, or use the release "
+        "it was trained with",
     ),
 }
 
@@ -68,8 +79,6 @@ class RestructConfig(PreTrainedConfig):
             subsampled evenly (deterministic).
         entry_lists: ``"own"``: an edge attends over its own items; ``"with_loop"``: an edge into a state
             that stays on the same symbol also attends over that self-loop's items.
-        dead_end_edge: the edge that acts once tracking enters a state without outgoing edges:
-            ``"previous"``, the edge the rollout was on before, or ``"entering"``, the edge that led there.
         junction_threshold: compositional steering joins demonstrated segments only where the junction's
             observations are within this Euclidean distance in normalised feature space (>= 0; ``inf``: anywhere).
         base_skeleton: the unsteered skeleton of a steered policy (JSON, as ``skeleton``), so that ``unsteer()``
@@ -97,6 +106,8 @@ class RestructConfig(PreTrainedConfig):
     ``normalization_mapping``: state, env state and action IDENTITY (the controller normalises with the
     alphabet's mean/std, so symbol assignment and phi share one normalisation, and the clamp uses raw list
     ranges), images MEAN_STD. Restruct acts one step at a time (one action per observation, no chunks).
+    Once tracking enters a state without outgoing edges (where demonstrations ended), the edge the rollout
+    was on keeps acting.
     """
 
     skeleton: dict[str, Any] | None = None
@@ -115,7 +126,6 @@ class RestructConfig(PreTrainedConfig):
     attention_keys: AttentionKeys = "state_action"
     max_list_len: int = 256
     entry_lists: EntryLists = "own"
-    dead_end_edge: DeadEndEdge = "previous"
 
     junction_threshold: float = DEFAULT_JUNCTION_THRESHOLD
     base_skeleton: dict[str, Any] | None = None
@@ -151,6 +161,7 @@ class RestructConfig(PreTrainedConfig):
     # __setattr__ checks (the old default is dropped with a warning, any other value refused).
     n_action_steps: int = field(default=1, init=False, repr=False)
     controller_state_keys: list[str] = field(default_factory=list, init=False, repr=False)
+    dead_end_edge: str = field(default="previous", init=False, repr=False)
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name in RETIRED_OPTIONS and self.__dict__.get("_constructed", False):
@@ -245,14 +256,13 @@ class RestructConfig(PreTrainedConfig):
 def check_retired_option(name: str, value: Any) -> None:
     """Warn that the retired option ``name`` is dropped; raise ``ValueError`` unless ``value`` is its old default.
 
-    Any other value means the checkpoint was trained with a setting this version cannot run.
+    Any other value means the checkpoint was made with a setting this version does not have.
     """
-    kept, why = RETIRED_OPTIONS[name]
+    kept, why, remedy = RETIRED_OPTIONS[name]
     same = list(value) == kept if isinstance(value, Sequence) and not isinstance(value, str) else value == kept
     if not same:
         raise ValueError(
             f"the restruct config sets the retired option {name}={value!r}: {why}, and this version has no {name}. "
-            f"Only {name}={kept!r} (the default it was trained with) can be dropped; retrain the policy without it, "
-            "or use the release it was trained with"
+            f"Only {name}={kept!r} (its old default) can be dropped; {remedy}"
         )
     logger.warning("restruct config: dropping the retired option %s=%r; %s", name, value, why)

@@ -217,13 +217,14 @@ class RestructPolicy(PreTrainedPolicy):
         assert self._last_edges is not None
         z_np = z.detach().to("cpu", torch.float32).numpy()
         edges = self._last_edges
-        keep_previous = self.config.dead_end_edge == "previous"
         for i in range(b):
             e, self._states[i] = self.tracker.step(self._states[i], z_np[i])
             if e == NO_EDGE:  # a state without outgoing edges holds the last edge
                 continue
-            if keep_previous and edges[i] != NO_EDGE and self.tracker.is_dead_end(self._states[i]):
-                continue  # entered a goal state early: keep the edge that leads there (see the config)
+            if edges[i] != NO_EDGE and self.tracker.is_dead_end(self._states[i]):
+                # A goal state read early: the entering edge's list is the demos' hold action, which would stall
+                # the rollout; keep the edge it was on (BENCHMARKS.md, "Dead ends").
+                continue
             edges[i] = e
         return torch.tensor(edges, dtype=torch.long, device=z.device)
 

@@ -335,27 +335,23 @@ def _dead_end_skeleton() -> Skeleton:
     return Skeleton(pmm, sk.alphabet, trajs, feature_keys=list(sk.feature_keys)).validate()
 
 
-@pytest.mark.parametrize("mode", ["previous", "entering"])
-def test_dead_end_edge(mode: str) -> None:
+def test_a_dead_end_keeps_the_previous_edge() -> None:
     sk = _dead_end_skeleton()
     edges = [e.key for e in sk.pmm.edges]
     loop, into = edges.index(("q0", "a", "q0")), edges.index(("q0", "c", "q2"))
-    p = _policy(sk, dead_end_edge=mode)
+    p = _policy(sk)
     assert p.tracker.is_dead_end(p.tracker.state_index["q2"]) and not p.tracker.is_dead_end(p.tracker.initial)
     p.select_action(_obs(sk, ["a"]))
     assert p._last_edges == [loop]
     p.select_action(_obs(sk, ["c"]))  # enters the dead end q2 (where demos ended) while the rollout runs on
     assert p.current_states == ["q2"]
-    expected = loop if mode == "previous" else into
-    assert p._last_edges == [expected]
+    assert p._last_edges == [loop]
     p.select_action(_obs(sk, ["a"]))  # no edge out of q2: the held edge stays
-    assert p.current_states == ["q2"] and p._last_edges == [expected]
-    # The first step of an episode has no previous edge: it takes the entering one in both modes.
+    assert p.current_states == ["q2"] and p._last_edges == [loop]
+    # The first step of an episode has no previous edge: it takes the entering one.
     p.reset()
     p.select_action(_obs(sk, ["c"]))
     assert p.current_states == ["q2"] and p._last_edges == [into]
-    with pytest.raises(ValueError, match="dead_end_edge"):
-        _config(sk, dead_end_edge="stop")
 
 
 def test_save_load_round_trip_identical_actions(tmp_path: Path) -> None:
@@ -475,10 +471,11 @@ OLD_CHECKPOINT = Path(__file__).parent / "fixtures" / "restruct_checkpoint_v0"
 
 def test_a_checkpoint_saved_before_the_controller_split_acts_the_same(caplog: pytest.LogCaptureFixture) -> None:
     """The fixture was saved by the code before RestructController: weights without the ``controller.`` prefix,
-    and a config.json with the retired ``n_action_steps`` and ``controller_state_keys`` (at their defaults)."""
+    and a config.json with the retired ``n_action_steps``, ``controller_state_keys`` and ``dead_end_edge`` (at
+    their defaults)."""
     with caplog.at_level(logging.WARNING, logger="lerobot_restruct.configuration_restruct"):
         p = RestructPolicy.from_pretrained(OLD_CHECKPOINT)
-    assert "n_action_steps" in caplog.text and "controller_state_keys" in caplog.text
+    assert all(name in caplog.text for name in ("n_action_steps", "controller_state_keys", "dead_end_edge"))
     assert all(k.startswith("controller.") for k in p.state_dict())
     obs = np.loadtxt(OLD_CHECKPOINT / "observations.txt", dtype=np.float32)
     expected = np.loadtxt(OLD_CHECKPOINT / "expected_actions.txt", dtype=np.float32)
@@ -488,15 +485,20 @@ def test_a_checkpoint_saved_before_the_controller_split_acts_the_same(caplog: py
 
 
 @pytest.mark.parametrize(
-    ("name", "value"), [("n_action_steps", 2), ("controller_state_keys", ["observation.environment_state"])]
+    ("name", "value", "remedy"),
+    [
+        ("n_action_steps", 2, "retrain the policy without it"),
+        ("controller_state_keys", ["observation.environment_state"], "retrain the policy without it"),
+        ("dead_end_edge", "entering", "set it to 'previous' in config.json"),
+    ],
 )
-def test_a_retired_option_at_another_value_is_refused(tmp_path: Path, name: str, value: object) -> None:
+def test_a_retired_option_at_another_value_is_refused(tmp_path: Path, name: str, value: object, remedy: str) -> None:
     from lerobot.configs.policies import PreTrainedConfig
 
     data = json.loads((OLD_CHECKPOINT / "config.json").read_text())
     data[name] = value
     (tmp_path / "config.json").write_text(json.dumps(data))
-    with pytest.raises(ValueError, match=f"retired option {name}=.*retrain the policy without it"):
+    with pytest.raises(ValueError, match=f"retired option {name}=.*{remedy}"):
         PreTrainedConfig.from_pretrained(tmp_path)
     with pytest.raises(TypeError, match=name):
         RestructConfig(**{name: value})
