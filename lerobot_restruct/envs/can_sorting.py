@@ -36,7 +36,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .base import TabletopEnv, WaypointExpert, rgba
+from .base import TabletopEnv, rgba
+from .expert import WaypointExpert
 from .registry import Preference, register_task
 
 COLORS = ["red", "green", "blue"]

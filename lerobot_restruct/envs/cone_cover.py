@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from .base import TabletopEnv, WaypointExpert, rgba
+from .base import TabletopEnv, rgba
+from .expert import WaypointExpert
 from .registry import Preference, register_task
 
 SOURCE = [np.array([-0.12, -0.05]), np.array([-0.12, 0.05])]  # where the two cones start

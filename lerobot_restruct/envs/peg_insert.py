@@ -22,7 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from .base import TabletopEnv, WaypointExpert, rgba, wrap_angle
+from .base import TabletopEnv, rgba, wrap_angle
+from .expert import WaypointExpert
 from .registry import Preference, register_task
 
 HOLE_Z = 0.09  # hole centre height above the table

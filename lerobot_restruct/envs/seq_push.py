@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from .base import TabletopEnv, WaypointExpert, rgba
+from .base import TabletopEnv, rgba
+from .expert import WaypointExpert
 from .registry import Preference, register_task
 
 PUCK_R = 0.03  # puck radius (m)

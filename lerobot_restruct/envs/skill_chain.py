@@ -29,7 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from .base import TabletopEnv, WaypointExpert, rgba
+from .base import TabletopEnv, rgba
+from .expert import WaypointExpert
 from .registry import Preference, register_task
 
 SKILLS = ["turn_on_led", "turn_on_bulb", "rotate_block", "push_left", "move_slider"]

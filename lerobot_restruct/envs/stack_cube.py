@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from .base import TabletopEnv, WaypointExpert, rgba
+from .base import TabletopEnv, rgba
+from .expert import WaypointExpert
 from .registry import Preference, register_task
 
 HALF = 0.02  # cube half size (4 cm cubes)
