@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import itertools
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -192,12 +193,10 @@ def _pending_preferences(skeleton: Skeleton) -> list[dict[str, Any]]:
     ``phi & psi``, whether or not phi changed the skeleton.
     """
     history = skeleton.meta.get("steering")
-    pending: list[dict[str, Any]] = []
-    for record in history if isinstance(history, list) else []:
-        if not isinstance(record, dict):
-            continue
-        pending = [*pending, record] if record.get("unconstrained") else []
-    return pending
+    records = [r for r in history if isinstance(r, dict)] if isinstance(history, list) else []
+    # The trailing run of unconstrained records: a steering that changed the skeleton encodes all before it.
+    pending = list(itertools.takewhile(lambda r: r.get("unconstrained"), reversed(records)))
+    return pending[::-1]
 
 
 def _carry_error(record: dict[str, Any], resolved: str) -> SteeringError:
