@@ -38,6 +38,7 @@ from lerobot_restruct.skeleton import (
     skeleton_picture,
     split_product_state,
 )
+from lerobot_restruct.skeleton.replay import with_fallback
 
 # -- builders -------------------------------------------------------------------------
 
@@ -372,6 +373,57 @@ def test_compositional_junctions_need_close_observations_and_the_same_gripper_st
         replay(skills(0.0, (1.0, 0.5), True), dfa, mode="compositional")
     assert replay(skills(0.0, (1.0, 0.5), False), dfa, mode="compositional").segments > 0
     assert replay(skills(5.0, (1.0, 1.0), True), dfa, mode="compositional", junction_threshold=math.inf).segments
+
+
+def test_junction_check_chooses_steps_and_keeps_the_plain_join_edges() -> None:
+    # Demos 0 and 1 as in _skills, and a third (a, then c straight from a) far from both in feature space. The
+    # plain join (inf) may stitch demo 2 after demo 0's b; the check at 1.5 may not. The steered structure is
+    # the plain join's (an edge the tracker reads must keep a list): demo 2's own edge qa --c--> qc stays, with
+    # demo 2's steps (a fallback), while edges a close demo provides replay only close steps.
+    edges = [("h", "x", "h"), ("qa", "b", "qb"), ("qa", "c", "qc")]
+    for k in "abc":
+        edges += [("h", k, f"q{k}"), (f"q{k}", k, f"q{k}"), (f"q{k}", "x", "h")]
+    trajs = [
+        _traj(0, "xaaxbbx", ["h", "h", "qa", "qa", "h", "qb", "qb", "h"]),
+        _traj(1, "xccxaax", ["h", "h", "qc", "qc", "h", "qa", "qa", "h"]),
+        _traj(2, "xaaccx", ["h", "h", "qa", "qa", "qc", "qc", "h"]),
+    ]
+    sk = _observed_by_symbol(_skeleton(edges, trajs, "xabc", ["h", "qa", "qb", "qc"]))
+    sk.trajectories[2].features = [[f[0] + 9.0, f[1]] for f in sk.trajectories[2].features]
+    dfa = _b_then_c()
+    for join in ("state", "phase"):
+        checked = replay(sk, dfa, mode="compositional", join=join)
+        plain = replay(sk, dfa, mode="compositional", join=join, junction_threshold=math.inf)
+        assert _edge_keys(checked.skeleton.pmm) == _edge_keys(plain.skeleton.pmm), join
+        record = checked.skeleton.meta["steering"][-1]["junction"]
+        assert record["threshold"] == 1.5, join
+        episodes = {e.key: {a.episode for a in e.actions} for e in checked.skeleton.pmm.edges}
+        plain_episodes = {e.key: {a.episode for a in e.actions} for e in plain.skeleton.pmm.edges}
+        # Reading c in qc after b: demo 1 (close) and demo 2 (far) both do; once checked only demo 1 feeds it.
+        inside = ("in_c|s2", "c", "in_c|s2") if join == "phase" else ("qc|s2", "c", "qc|s2")
+        assert plain_episodes[inside] == {1, 2} and episodes[inside] == {1}, join
+        # Only demo 2 reads c in qa: the edge falls back on the plain join's steps instead of disappearing.
+        own = ("in_a|s1", "c", "in_c|s2") if join == "phase" else ("qa|s1", "c", "qc|s2")
+        assert episodes[own] == plain_episodes[own] == {2} and record["fallback_edges"] >= 1, join
+    with pytest.raises(SteeringError, match="junction_threshold=1.5"):  # without demo 1 no valid plan is left
+        replay(_without(sk, 1), dfa, mode="compositional")
+
+
+def _without(sk: Skeleton, episode: int) -> Skeleton:
+    out = Skeleton.from_json(sk.to_json())
+    out.trajectories = [tr for tr in out.trajectories if tr.episode != episode]
+    fill_action_lists(out.pmm, out.trajectories)
+    return out
+
+
+def test_with_fallback_adds_only_the_edges_the_checked_plan_lacks() -> None:
+    e1, e2, e3 = (("h", 0), "x", ("h", 0)), (("h", 0), "a", ("qa", 0)), (("qa", 0), "x", ("h", 1))
+    checked = [[{0: e1}, {}], [{}, {}]]
+    plain = [[{0: e1}, {0: e2}], [{0: e1}, {1: e3}]]
+    rows, extra = with_fallback(checked, plain)
+    # e1 has a checked step (demo 0, step 0), so demo 1's plain step 0 on e1 stays out; e2 and e3 fall back.
+    assert rows == [[{0: e1}, {0: e2}], [{}, {1: e3}]] and extra == 2
+    assert with_fallback(plain, plain) == (plain, 0)
 
 
 def test_compositional_stitches_an_order_no_single_demo_performs() -> None:

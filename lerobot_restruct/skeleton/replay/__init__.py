@@ -35,6 +35,7 @@ from .state_join import (
     check_junction_threshold,
     gripper_dims,
     junction_plan,
+    with_fallback,
 )
 from .strict import _run, _strict, formula_rejections, product_without_replay, unconstrained
 
@@ -56,6 +57,7 @@ __all__ = [
     "formula_rejections",
     "gripper_dims",
     "junction_plan",
+    "with_fallback",
     "product_without_replay",
     "replay",
     "unconstrained",

@@ -13,6 +13,7 @@ and co-reachable and every kept edge has demonstrated actions. Junctions are che
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 from ...logic.dfa import DFA
@@ -32,7 +33,7 @@ from .assembly import (
     _kept_steps,
     _no_success_message,
 )
-from .state_join import junction_plan
+from .state_join import junction_plan, with_fallback
 
 # An edge's action list keeps the progressing steps at most this many phase changes less direct than its most
 # direct one. How 3 was picked (skill_chain end to end): BENCHMARKS.md, "Compositional steering (skill_chain)".
@@ -164,30 +165,37 @@ def _phase_join(
     trajs = skeleton.trajectories
     qpmm, paths, usable = _quotient_parts(skeleton)
     ends_ok = [base.accepting is None or tr.states[-1] in set(base.accepting) for tr in trajs]
-    plan = junction_plan(skeleton, paths, usable, [p[0] == START_PHASE for p in paths], ends_ok, dfa, letter, live,
-                         junction_threshold)
+    args = (skeleton, paths, usable, [p[0] == START_PHASE for p in paths], ends_ok, dfa, letter, live)
+    plan = junction_plan(*args, junction_threshold)
     order, qedges = product_graph(qpmm, dfa, live)
     ends = {p[-1] for p, tr in zip(paths, trajs, strict=True) if base.accepting is None or tr.states[-1] in
             set(base.accepting)}
     start = order[0]
-    kept: set[ProductKey] = {(a, sym, b) for a, sym, b, _ in qedges}
-    # Fixpoint: cut to the reachable, co-reachable part; keep the edges with a useful step; repeat.
-    while True:
-        reach = _reachable(start, kept)
-        targets = {n for n in reach if n[1] in dfa.accepting and n[0] in ends}
-        alive = reach & _coreachable(targets, {k for k in kept if k[0] in reach})
-        if start not in alive:
-            raise SteeringError(
-                _no_success_message(dfa, rejected, len(trajs), "compositional", junction_threshold), rejected
-            )
-        cut = {k for k in kept if k[0] in alive and k[2] in alive}
-        strong, weak = _useful_steps(trajs, paths, usable, cut, targets & alive, dfa, letter, live, plan.valid)
-        used = {key for rows in weak for row in rows for key in row.values()}
-        if used == kept:
-            break
-        kept = used
+
+    def selected(valid: list[list[set[int]]]) -> list[StepRows]:
+        """The steps whose actions go into the lists, for the steps ``valid`` lets lie on a plan."""
+        kept: set[ProductKey] = {(a, sym, b) for a, sym, b, _ in qedges}
+        # Fixpoint: cut to the reachable, co-reachable part; keep the edges with a useful step; repeat.
+        while True:
+            reach = _reachable(start, kept)
+            targets = {n for n in reach if n[1] in dfa.accepting and n[0] in ends}
+            alive = reach & _coreachable(targets, {k for k in kept if k[0] in reach})
+            if start not in alive:
+                raise SteeringError(
+                    _no_success_message(dfa, rejected, len(trajs), "compositional", junction_threshold), rejected
+                )
+            cut = {k for k in kept if k[0] in alive and k[2] in alive}
+            strong, weak = _useful_steps(trajs, paths, usable, cut, targets & alive, dfa, letter, live, valid)
+            used = {key for rows in weak for row in rows for key in row.values()}
+            if used == kept:
+                return _select_steps(strong, weak)
+            kept = used
+
+    rows = selected(plan.valid)
+    if not math.isinf(junction_threshold):
+        rows, plan.fallback_edges = with_fallback(rows, selected(junction_plan(*args, math.inf).valid))
     qtrajs = [_with_states(own_copy(tr), p) for tr, p in zip(trajs, paths, strict=True)]
-    actions, segments = _kept_steps(qtrajs, _select_steps(strong, weak))
+    actions, segments = _kept_steps(qtrajs, rows)
     accepted = sorted({seg.episode for seg in segments})
     return _assemble(skeleton, qpmm, dfa, order, qedges, actions, segments, accepted, rejected, "compositional",
                      "segments", (len(order), len(qedges)), join="phase",

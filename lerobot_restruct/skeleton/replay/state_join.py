@@ -67,21 +67,26 @@ def _state_join(
     keys = {e.key for e in base.edges}
     usable = [[(tr.states[t], sym, tr.states[t + 1]) in keys for t, sym in enumerate(tr.symbols)] for tr in trajs]
     ends = None if base.accepting is None else set(base.accepting)
-    plan = junction_plan(
-        skeleton, [tr.states for tr in trajs], usable, [tr.states[0] == base.initial for tr in trajs],
-        [ends is None or tr.states[-1] in ends for tr in trajs], dfa, letter, live, junction_threshold,
-    )
+    args = (skeleton, [tr.states for tr in trajs], usable, [tr.states[0] == base.initial for tr in trajs],
+            [ends is None or tr.states[-1] in ends for tr in trajs], dfa, letter, live)
+    plan = junction_plan(*args, junction_threshold)
     if not any(any(row) for row in plan.valid):
         raise SteeringError(
             _no_success_message(dfa, rejected, len(trajs), "compositional", junction_threshold), rejected
         )
+    plain = plan if math.isinf(junction_threshold) else junction_plan(*args, math.inf)
     copies = [own_copy(tr) for tr in trajs]
     trans = dfa.transitions
-    rows: list[StepRows] = []
-    for tr, valid in zip(copies, plan.valid, strict=True):
-        st = tr.states
-        rows.append([{s: ((st[t], s), sym, (st[t + 1], trans[s][letter[sym]])) for s in sorted(valid[t])}
-                     for t, sym in enumerate(tr.symbols)])
+
+    def step_rows(valid: list[list[set[int]]]) -> list[StepRows]:
+        rows: list[StepRows] = []
+        for tr, v in zip(copies, valid, strict=True):
+            st = tr.states
+            rows.append([{s: ((st[t], s), sym, (st[t + 1], trans[s][letter[sym]])) for s in sorted(v[t])}
+                         for t, sym in enumerate(tr.symbols)])
+        return rows
+
+    rows, plan.fallback_edges = with_fallback(step_rows(plan.valid), step_rows(plain.valid))
     actions, segments = _kept_steps(copies, rows)
     order, edges = graph
     accepted = sorted({seg.episode for seg in segments})
@@ -108,11 +113,40 @@ class JunctionPlan:
     threshold: float
     gripper_dims: list[int]
     joins: int = 0
+    fallback_edges: int = 0
 
     def record(self) -> dict[str, Any]:
         """The steering record's entry (an infinite threshold is written as ``None``: JSON has no inf)."""
         return {"junction": {"threshold": None if math.isinf(self.threshold) else self.threshold,
-                             "gripper_dims": list(self.gripper_dims), "joins": self.joins}}
+                             "gripper_dims": list(self.gripper_dims), "joins": self.joins,
+                             "fallback_edges": self.fallback_edges}}
+
+
+def with_fallback(checked: list[StepRows], plain: list[StepRows]) -> tuple[list[StepRows], int]:
+    """The kept steps of a checked plan, with the plain join's steps for the product edges it has none of.
+
+    ``checked``: the steps on a plan whose junctions are valid (``junction_plan`` at the threshold);
+    ``plain``: those on any plan (threshold ``inf``), a superset. The check chooses *which demonstrated steps*
+    an edge replays, never which edges exist: an edge that the tracker will read whenever the robot is in
+    that phase (a transit between skills, say) must keep a list, or the tracker, finding no edge for what it
+    sees, jumps to the nearest edge it has and runs the plan ahead of the robot (BENCHMARKS.md, "Compositional
+    junctions checked on the observations"). A preference with no valid plan at all is still refused.
+    Returns ``(rows, the number of product edges that kept the plain join's steps)``.
+    """
+    have = {key for rows in checked for row in rows for key in row.values()}
+    extra: set[Any] = set()
+    out: list[StepRows] = []
+    for crows, prows in zip(checked, plain, strict=True):
+        merged = []
+        for c, p in zip(crows, prows, strict=True):
+            row = dict(c)
+            for s, key in p.items():
+                if key not in have:
+                    row[s] = key
+                    extra.add(key)
+            merged.append(dict(sorted(row.items())))
+        out.append(merged)
+    return out, len(extra)
 
 
 def gripper_dims(skeleton: Skeleton) -> list[int]:
