@@ -110,6 +110,12 @@ class SteerResult:
         else:
             lines.append(f"representative trajectories: {len(r.accepted)} accepted, {len(r.rejected)} rejected")
         lines += _listed("rejected", r.rejected, max_listed)
+        junction = r.skeleton.meta.get("steering", [{}])[-1].get("junction") if r.mode == "compositional" else None
+        if junction:
+            threshold = "inf" if junction["threshold"] is None else f"{junction['threshold']:g}"
+            lines.append(f"junctions: threshold {threshold}, {junction['joins']} positions reached by a junction; "
+                         f"{junction.get('fallback_edges', 0)} edges on no plan with valid junctions keep the plain "
+                         "join's steps (the tracker may still read them)")
         lines.append(f"pruned edges: {len(r.pruned_edges)}")
         lines += _listed("pruned", r.pruned_edges, max_listed)
         lines.append("timings (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in self.timings.items()))
