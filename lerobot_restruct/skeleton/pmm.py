@@ -14,7 +14,7 @@ from __future__ import annotations
 import copy
 import json
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -259,21 +259,13 @@ class PMM:
     @classmethod
     def from_json(cls, data: dict[str, Any] | str) -> PMM:
         """Read the JSON form back and validate it; a problem raises an error naming it."""
-        data = _load(data, "PMM")
-        _check_version(data, "PMM")
-        try:
-            pmm = cls(
-                states=[str(s) for s in data["states"]],
-                alphabet=[str(s) for s in data["alphabet"]],
-                initial=str(data["initial"]),
-                edges=[Edge.from_json(e) for e in data["edges"]],
-                accepting=None if data.get("accepting") is None else [str(s) for s in data["accepting"]],
-            )
-        except KeyError as e:
-            raise SkeletonError(f"PMM JSON is missing the field {e.args[0]!r}") from None
-        except (TypeError, ValueError) as e:
-            raise SkeletonError(f"PMM JSON has a malformed value: {e}") from None
-        return pmm.validate()
+        return decode_json(data, "PMM", lambda d: cls(
+            states=[str(s) for s in d["states"]],
+            alphabet=[str(s) for s in d["alphabet"]],
+            initial=str(d["initial"]),
+            edges=[Edge.from_json(e) for e in d["edges"]],
+            accepting=None if d.get("accepting") is None else [str(s) for s in d["accepting"]],
+        )).validate()
 
     def copy(self) -> PMM:
         """A deep copy (the original is never shared)."""
@@ -415,3 +407,23 @@ def _check_version(data: dict[str, Any], what: str) -> None:
             f"{what} schema_version {version!r} is not supported by this version of lerobot_restruct "
             f"(expected {PMM_SCHEMA_VERSION})"
         )
+
+
+def decode_json[Decoded](
+    data: dict[str, Any] | str, what: str, build: Callable[[dict[str, Any]], Decoded]
+) -> Decoded:
+    """``build`` applied to the JSON object ``data`` (or its text), after its schema version is checked.
+
+    A missing field or a malformed value raises a ``SkeletonError`` that names ``what`` was being read; one raised
+    by a nested part (the skeleton's PMM) passes through with its own message.
+    """
+    data = _load(data, what)
+    _check_version(data, what)
+    try:
+        return build(data)
+    except KeyError as e:
+        raise SkeletonError(f"{what} JSON is missing the field {e.args[0]!r}") from None
+    except SkeletonError:
+        raise
+    except (TypeError, AttributeError, ValueError) as e:  # ValueError: float("x") of a non-number
+        raise SkeletonError(f"{what} JSON has a malformed value: {e}") from None

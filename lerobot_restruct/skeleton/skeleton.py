@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from .alphabet import Alphabet
-from .pmm import PMM, PMM_SCHEMA_VERSION, SkeletonError, Trajectory, _check_version, _load
+from .pmm import PMM, PMM_SCHEMA_VERSION, SkeletonError, Trajectory, decode_json
 
 
 @dataclass
@@ -87,25 +87,14 @@ class Skeleton:
     @classmethod
     def from_json(cls, data: dict[str, Any] | str) -> Skeleton:
         """Read the JSON form back and validate it; a problem raises an error naming it."""
-        data = _load(data, "skeleton")
-        _check_version(data, "skeleton")
-        try:
-            sk = cls(
-                pmm=PMM.from_json(data["pmm"]),
-                alphabet=Alphabet.from_json(data["alphabet"]),
-                trajectories=[Trajectory.from_json(t) for t in data.get("trajectories", [])],
-                label_table={str(k): {str(a): float(b) for a, b in v.items()} for k, v in
-                             data.get("label_table", {}).items()},
-                feature_keys=[str(k) for k in data.get("feature_keys", [])],
-                meta=dict(data.get("meta", {})),
-            )
-        except KeyError as e:
-            raise SkeletonError(f"skeleton JSON is missing the field {e.args[0]!r}") from None
-        except SkeletonError:
-            raise
-        except (TypeError, AttributeError, ValueError) as e:  # ValueError: float("x") of a non-number
-            raise SkeletonError(f"skeleton JSON has a malformed value: {e}") from None
-        return sk.validate()
+        return decode_json(data, "skeleton", lambda d: cls(
+            pmm=PMM.from_json(d["pmm"]),
+            alphabet=Alphabet.from_json(d["alphabet"]),
+            trajectories=[Trajectory.from_json(t) for t in d.get("trajectories", [])],
+            label_table={str(k): {str(a): float(b) for a, b in v.items()} for k, v in d.get("label_table", {}).items()},
+            feature_keys=[str(k) for k in d.get("feature_keys", [])],
+            meta=dict(d.get("meta", {})),
+        )).validate()
 
     def save(self, path: str | Path) -> Path:
         """Write the JSON form atomically (a temporary file, then a rename)."""
