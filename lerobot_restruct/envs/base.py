@@ -82,6 +82,17 @@ def rgba(name: str) -> str:
     return table[name]
 
 
+def _finger_xml(side: str, direction: int, half_open: float) -> str:
+    """The MJCF body of the ``side`` finger, sliding along ``direction`` * y (+1 left, -1 right) up to ``half_open``."""
+    fx, fy, fz = FINGER_HALF
+    return f"""      <body name="{side}_finger" pos="0 0 0" gravcomp="1">
+        <joint name="{side}_slide" type="slide" axis="0 {direction} 0" range="0 {half_open:.4f}" damping="2"/>
+        <inertial pos="0 0 0.025" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
+        <geom name="{side}_pad" type="box" pos="0 {direction * fy} {fz - 0.005}" size="{fx} {fy} {fz}"
+              friction="2 0.02 0.001" rgba="0.2 0.2 0.22 1"/>
+      </body>"""
+
+
 class TabletopEnv(gym.Env):
     """Base class of the task suite: a table, a mocap-driven parallel gripper, and a task's objects.
 
@@ -191,7 +202,6 @@ class TabletopEnv(gym.Env):
 
     # ------------------------------------------------------------------ scene
     def _scene_xml(self, params: dict[str, Any]) -> str:
-        fx, fy, fz = FINGER_HALF
         half_open = self.max_opening / 2.0
         return f"""
 <mujoco model="{self.task_name or "tabletop"}">
@@ -220,18 +230,8 @@ class TabletopEnv(gym.Env):
       <geom name="palm" type="box" pos="0 0 0.06" size="0.015 {half_open + 0.012:.4f} 0.01" rgba="0.3 0.3 0.35 1"/>
       <geom name="wrist" type="cylinder" pos="0 0 0.1" size="0.012 0.03" rgba="0.3 0.3 0.35 1"
             contype="0" conaffinity="0"/>
-      <body name="left_finger" pos="0 0 0" gravcomp="1">
-        <joint name="left_slide" type="slide" axis="0 1 0" range="0 {half_open:.4f}" damping="2"/>
-        <inertial pos="0 0 0.025" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
-        <geom name="left_pad" type="box" pos="0 {fy} {fz - 0.005}" size="{fx} {fy} {fz}"
-              friction="2 0.02 0.001" rgba="0.2 0.2 0.22 1"/>
-      </body>
-      <body name="right_finger" pos="0 0 0" gravcomp="1">
-        <joint name="right_slide" type="slide" axis="0 -1 0" range="0 {half_open:.4f}" damping="2"/>
-        <inertial pos="0 0 0.025" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
-        <geom name="right_pad" type="box" pos="0 {-fy} {fz - 0.005}" size="{fx} {fy} {fz}"
-              friction="2 0.02 0.001" rgba="0.2 0.2 0.22 1"/>
-      </body>
+{_finger_xml("left", 1, half_open)}
+{_finger_xml("right", -1, half_open)}
     </body>
 {self._objects_xml(params)}
   </worldbody>
