@@ -1,4 +1,4 @@
-"""Shared helper of the task tests (tests/test_envs_<task>.py): one scripted-expert episode."""
+"""Shared helper of the task tests (tests/envs/test_envs_<task>.py): one scripted-expert episode."""
 
 from __future__ import annotations
 

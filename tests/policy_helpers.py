@@ -1,4 +1,6 @@
-"""A small hand-made two-branch skeleton for the policy tests (no dataset needed)."""
+"""Hand-made skeletons and tiny policies for the tests of several folders (no dataset needed): the policy
+tests' two-branch skeleton, a tiny policy on it, a tiny image policy trained by lerobot-train, and a
+stack_cube-shaped checkpoint."""
 
 from __future__ import annotations
 
@@ -119,3 +121,65 @@ def train_tiny_image_policy(root: Path, out_dir: Path, steps: int, *extra: str) 
     run = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert run.returncode == 0, run.stderr[-4000:]
     return out_dir / "checkpoints" / "last" / "pretrained_model"
+
+
+# -- a stack_cube-shaped checkpoint (the command-line fault tests and lerobot-eval's refusal test) ----------------
+LABELS = ("near_red", "red_on_green", "green_on_red")  # stack_cube's labels
+
+
+def stack_cube_skeleton(state_dim: int = 7, env_dim: int = 6, action_dim: int = 4) -> Skeleton:
+    """A two-branch skeleton over [state, env state] with stack_cube's labels (a: near_red, b/c: stacked)."""
+    dim = state_dim + env_dim
+    rng = np.random.default_rng(0)
+    centres = {"a": np.zeros(dim), "b": np.r_[3.0, np.zeros(dim - 1)], "c": np.r_[-3.0, np.zeros(dim - 1)]}
+    labels = {"a": [LABELS[0]], "b": [LABELS[1]], "c": [LABELS[2]]}
+    feats, syms, labs = [], [], []
+    for s, c in centres.items():
+        for _ in range(5):
+            feats.append((c + 0.2 * rng.standard_normal(dim)).tolist())
+            syms.append(s)
+            labs.append(labels[s])
+    alphabet = Alphabet(["a", "b", "c"], {s: c.tolist() for s, c in centres.items()}, feats, syms, [0.0] * dim,
+                        [1.0] * dim, feature_labels=labs)
+    pmm = PMM(["q0", "q1", "q2"], ["a", "b", "c"], "q0",
+              [Edge("q0", "a", "q0"), Edge("q0", "b", "q1"), Edge("q1", "b", "q1"), Edge("q0", "c", "q2"),
+               Edge("q2", "c", "q2")])
+    trajectories = []
+    for ep, branch, sign in ((0, "b", 1.0), (1, "c", -1.0)):
+        symbols = ["a"] * 3 + [branch] * 4
+        states = ["q0"] * 4 + [{"b": "q1", "c": "q2"}[branch]] * 4
+        actions = [[0.0] * action_dim if s == "a" else [0.5 * sign] + [0.0] * (action_dim - 1) for s in symbols]
+        trajectories.append(Trajectory(ep, symbols, states, actions, list(range(len(symbols))),
+                                       [centres[s].tolist() for s in symbols], [labels[s] for s in symbols]))
+    fill_action_lists(pmm, trajectories)
+    table = {s: {label: float(label in labels[s]) for label in LABELS} for s in ("a", "b", "c")}
+    return Skeleton(pmm, alphabet, trajectories, table, ["observation.state", "observation.environment_state"],
+                    {"task": "stack the red cube on the green one"}).validate()
+
+
+def save_checkpoint(out: Path, state_dim: int = 7, env_dim: int = 6, action_dim: int = 4) -> Path:
+    """A pretrained_model folder as lerobot-train writes it: config (with the skeleton), weights, processors."""
+    import torch
+    from lerobot.configs import FeatureType, PolicyFeature
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_restruct.configuration_restruct import RestructConfig
+    from lerobot_restruct.modeling_restruct import RestructPolicy
+
+    torch.manual_seed(0)
+    cfg = RestructConfig(
+        skeleton=stack_cube_skeleton(state_dim, env_dim, action_dim).to_json(),
+        device="cpu",
+        input_features={"observation.state": PolicyFeature(FeatureType.STATE, (state_dim,)),
+                        "observation.environment_state": PolicyFeature(FeatureType.ENV, (env_dim,))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (action_dim,))},
+        encoder_hidden_dims=[16], embed_dim=8, residual_hidden_dims=[16], attention_dim=8,
+    )
+    RestructPolicy(cfg).save_pretrained(out)
+    stats = {"observation.state": {"mean": torch.zeros(state_dim), "std": torch.ones(state_dim)},
+             "observation.environment_state": {"mean": torch.zeros(env_dim), "std": torch.ones(env_dim)},
+             "action": {"mean": torch.zeros(action_dim), "std": torch.ones(action_dim)}}
+    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
+    pre.save_pretrained(out)
+    post.save_pretrained(out)
+    return out

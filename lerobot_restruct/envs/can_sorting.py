@@ -21,7 +21,7 @@ demonstration shows (``red_in_blue_bowl``) through parts they do show (grasping 
 gripper over the blue bowl). LTLf looks only forward, so a definition says "this step on, the can is put
 there": ``<c>_in_<b>_bowl`` := ``F(holding_<c> & (!gripper_open U (gripper_open & above_<b>_bowl)))``
 (the can is held, and the gripper next opens over that bowl). On the demonstrations it holds exactly on
-the frames before the label's onset (``!p & F p``, ``tests/test_envs_can_sorting.py`` measures it), so a
+the frames before the label's onset (``!p & F p``, ``tests/envs/test_envs_can_sorting.py`` measures it), so a
 formula ``F(... p ...)`` over it asks for the same placement; inside a conjunction with labels that hold
 already (phi1's ``green_in_green_bowl``), the placements it names must still be ahead.
 

@@ -18,7 +18,7 @@ and the boolean connectives as usual; ``pi |= f`` iff ``pi, 0 |= f``. Unrolled f
 trace these are the recurrences ``F[i] = f[i] | F[i+1]``, ``G[i] = f[i] & G[i+1]``,
 ``U[i] = g[i] | (f[i] & U[i+1])``, ``R[i] = g[i] & (f[i] | R[i+1])``, ``W[i] = g[i] | (f[i] & W[i+1])``,
 with ``F`` and ``U`` false and ``G``, ``R``, ``W`` true past the end, which is what ``evaluate`` runs
-(tests/ltlf_reference.py keeps the definitions above, written out literally, as its test oracle).
+(tests/logic/ltlf_reference.py keeps the definitions above, written out literally, as its test oracle).
 
 The empty trace (De Giacomo & Vardi only define non-empty traces): we read the
 same definitions over the empty set of positions, with an atom claiming that

@@ -18,7 +18,7 @@ def test_every_task_has_a_ready_config_and_the_repo_link_points_at_them() -> Non
     from lerobot_restruct.envs import TASKS as ENV_TASKS
 
     assert TASKS == sorted(ENV_TASKS)
-    repo_link = Path(__file__).parents[1] / "configs" / "policy"
+    repo_link = Path(__file__).parents[2] / "configs" / "policy"
     assert sorted(p.stem for p in repo_link.glob("*.json")) == TASKS
     assert (repo_link / "peg_insert.json").read_text() == (CONFIG_DIR / "peg_insert.json").read_text()
 
@@ -61,7 +61,7 @@ def test_extraction_groups_round_trip_through_config_json_and_old_flat_files_loa
     assert saved["alphabet"]["noise_frames"] == "nearest" and "noise_frames" not in saved  # groups only
     assert PreTrainedConfig.from_pretrained(tmp_path).extraction == extraction
     # A checkpoint saved before the groups (flat extraction keys), with two settings off their defaults.
-    old = json.loads((Path(__file__).parent / "fixtures" / "restruct_checkpoint_v0" / "config.json").read_text())
+    old = json.loads((Path(__file__).parents[1] / "fixtures" / "restruct_checkpoint_v0" / "config.json").read_text())
     old["extraction"].update(noise_frames="nearest", states="phase")
     (tmp_path / "config.json").write_text(json.dumps(old))
     assert PreTrainedConfig.from_pretrained(tmp_path).extraction == extraction

@@ -20,77 +20,19 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
-from lerobot.configs import FeatureType, PolicyFeature
-from lerobot.policies.factory import make_pre_post_processors
+from policy_helpers import save_checkpoint, stack_cube_skeleton
 
-from lerobot_restruct.configuration_restruct import RestructConfig
 from lerobot_restruct.envs import get_task
 from lerobot_restruct.evaluate import check_policy_fits_task, policy_task_mismatch
-from lerobot_restruct.modeling_restruct import RestructPolicy
 from lerobot_restruct.scripts.eval import main as eval_main
 from lerobot_restruct.scripts.extract import main as extract_main
 from lerobot_restruct.scripts.generate import main as generate_main
 from lerobot_restruct.scripts.lerobot_restruct import main as top_main
 from lerobot_restruct.scripts.steer import main as steer_main
-from lerobot_restruct.skeleton import PMM, Alphabet, Edge, Skeleton, Trajectory, fill_action_lists
 
 torch.set_num_threads(1)
-
-LABELS = ("near_red", "red_on_green", "green_on_red")  # stack_cube's labels
-
-
-def stack_cube_skeleton(state_dim: int = 7, env_dim: int = 6, action_dim: int = 4) -> Skeleton:
-    """A two-branch skeleton over [state, env state] with stack_cube's labels (a: near_red, b/c: stacked)."""
-    dim = state_dim + env_dim
-    rng = np.random.default_rng(0)
-    centres = {"a": np.zeros(dim), "b": np.r_[3.0, np.zeros(dim - 1)], "c": np.r_[-3.0, np.zeros(dim - 1)]}
-    labels = {"a": [LABELS[0]], "b": [LABELS[1]], "c": [LABELS[2]]}
-    feats, syms, labs = [], [], []
-    for s, c in centres.items():
-        for _ in range(5):
-            feats.append((c + 0.2 * rng.standard_normal(dim)).tolist())
-            syms.append(s)
-            labs.append(labels[s])
-    alphabet = Alphabet(["a", "b", "c"], {s: c.tolist() for s, c in centres.items()}, feats, syms, [0.0] * dim,
-                        [1.0] * dim, feature_labels=labs)
-    pmm = PMM(["q0", "q1", "q2"], ["a", "b", "c"], "q0",
-              [Edge("q0", "a", "q0"), Edge("q0", "b", "q1"), Edge("q1", "b", "q1"), Edge("q0", "c", "q2"),
-               Edge("q2", "c", "q2")])
-    trajectories = []
-    for ep, branch, sign in ((0, "b", 1.0), (1, "c", -1.0)):
-        symbols = ["a"] * 3 + [branch] * 4
-        states = ["q0"] * 4 + [{"b": "q1", "c": "q2"}[branch]] * 4
-        actions = [[0.0] * action_dim if s == "a" else [0.5 * sign] + [0.0] * (action_dim - 1) for s in symbols]
-        trajectories.append(Trajectory(ep, symbols, states, actions, list(range(len(symbols))),
-                                       [centres[s].tolist() for s in symbols], [labels[s] for s in symbols]))
-    fill_action_lists(pmm, trajectories)
-    table = {s: {label: float(label in labels[s]) for label in LABELS} for s in ("a", "b", "c")}
-    return Skeleton(pmm, alphabet, trajectories, table, ["observation.state", "observation.environment_state"],
-                    {"task": "stack the red cube on the green one"}).validate()
-
-
-def save_checkpoint(out: Path, state_dim: int = 7, env_dim: int = 6, action_dim: int = 4) -> Path:
-    """A pretrained_model folder as lerobot-train writes it: config (with the skeleton), weights, processors."""
-    torch.manual_seed(0)
-    cfg = RestructConfig(
-        skeleton=stack_cube_skeleton(state_dim, env_dim, action_dim).to_json(),
-        device="cpu",
-        input_features={"observation.state": PolicyFeature(FeatureType.STATE, (state_dim,)),
-                        "observation.environment_state": PolicyFeature(FeatureType.ENV, (env_dim,))},
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (action_dim,))},
-        encoder_hidden_dims=[16], embed_dim=8, residual_hidden_dims=[16], attention_dim=8,
-    )
-    RestructPolicy(cfg).save_pretrained(out)
-    stats = {"observation.state": {"mean": torch.zeros(state_dim), "std": torch.ones(state_dim)},
-             "observation.environment_state": {"mean": torch.zeros(env_dim), "std": torch.ones(env_dim)},
-             "action": {"mean": torch.zeros(action_dim), "std": torch.ones(action_dim)}}
-    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
-    pre.save_pretrained(out)
-    post.save_pretrained(out)
-    return out
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ def test_gl_tests_skip_with_the_reason_without_opengl(tmp_path: Path) -> None:
     probe = tmp_path / "test_probe.py"
     probe.write_text("import pytest\n\n@pytest.mark.gl\ndef test_renders():\n    raise AssertionError('ran')\n\n"
                      "def test_plain():\n    pass\n")
-    conftest = Path(__file__).with_name("conftest.py")
+    conftest = Path(__file__).parents[1] / "conftest.py"  # the suite's top-level conftest
     (tmp_path / "conftest.py").write_text(conftest.read_text())
     proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", str(probe)],
                           capture_output=True, text=True, cwd=tmp_path, timeout=300,

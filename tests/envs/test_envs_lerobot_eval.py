@@ -1,9 +1,9 @@
 """The real ``lerobot-eval`` CLI runs a task of the suite (in a subprocess, as a user would).
 
-The policy is the test-only plugin in ``tests/eval_plugin`` (``--policy.type=scripted_expert``), found by
+The policy is the test-only plugin in ``tests/envs/eval_plugin`` (``--policy.type=scripted_expert``), found by
 LeRobot's own plugin discovery through ``PYTHONPATH``; it drives the stack_cube expert from observations.
-A restruct checkpoint made for stack_cube (``test_faults_cli``'s) is refused on another task before the first
-step, with the same message as ``lerobot-restruct eval``, and still runs on stack_cube.
+A restruct checkpoint made for stack_cube (``policy_helpers.save_checkpoint``) is refused on another task before
+the first step, with the same message as ``lerobot-restruct eval``, and still runs on stack_cube.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_faults_cli import save_checkpoint  # the tiny stack_cube-shaped restruct checkpoint
+from policy_helpers import save_checkpoint  # the tiny stack_cube-shaped restruct checkpoint
 
 PLUGIN_DIR = Path(__file__).parent / "eval_plugin"
 

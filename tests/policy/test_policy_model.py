@@ -466,7 +466,7 @@ def test_lerobot_generic_policy_checks() -> None:
     assert math.isclose(cfg.get_optimizer_preset().lr, cfg.optimizer_lr)
 
 
-OLD_CHECKPOINT = Path(__file__).parent / "fixtures" / "restruct_checkpoint_v0"
+OLD_CHECKPOINT = Path(__file__).parents[1] / "fixtures" / "restruct_checkpoint_v0"
 
 
 def test_a_checkpoint_saved_before_the_controller_split_acts_the_same(caplog: pytest.LogCaptureFixture) -> None:
@@ -515,7 +515,7 @@ def test_ready_configs_parse_as_lerobot_train_configs(task: str) -> None:
 
     import lerobot_restruct  # noqa: F401  (registers the env types)
 
-    path = Path(__file__).parents[1] / "configs" / "policy" / f"{task}.json"
+    path = Path(__file__).parents[2] / "configs" / "policy" / f"{task}.json"
     with draccus.config_type("json"):
         cfg = draccus.parse(TrainPipelineConfig, str(path), args=[])
     assert isinstance(cfg.policy, RestructConfig) and cfg.env.type == task

@@ -61,7 +61,7 @@ def test_old_flat_settings_load_into_their_groups():
     assert (c.representatives.min_episodes, c.image.pca_dims, c.encoder.input, c.seed) == (7, 0, "relative", 2)
     assert ExtractionConfig.from_dict(c.to_dict()) == c
     # A checkpoint saved before the groups: its whole flat default set reads back as today's defaults.
-    saved = json.loads((Path(__file__).parent / "fixtures" / "restruct_checkpoint_v0" / "config.json").read_text())
+    saved = json.loads((Path(__file__).parents[1] / "fixtures" / "restruct_checkpoint_v0" / "config.json").read_text())
     assert set(FLAT_KEYS) <= set(saved["extraction"])
     assert ExtractionConfig.from_dict(saved["extraction"]) == ExtractionConfig()
     # Flat and grouped keys mix (a ready config's groups, then a flat override).
