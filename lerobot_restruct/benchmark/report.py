@@ -95,6 +95,11 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
     def table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
         return _table(header, rows) + "\n\n" + _made_by(res)
 
+    def phi1_cells(task: str, base_key: str, phi1_key: str) -> list[str]:
+        """``task``'s Base SR, phi1 SR and phi1 SRP cells: the unsteered run ``base_key``, the steered ``phi1_key``."""
+        base, phi1 = _get(res, task, base_key), _get(res, task, phi1_key)
+        return [cell(base, "sr"), cell(phi1, "sr"), cell(phi1, "srp")]
+
     out.append(
         "ReStruct against LeRobot's ACT and Diffusion Policy trained with `lerobot-train` on the same "
         "demonstrations and the same number of training steps (batch sizes and training wall times below). "
@@ -216,9 +221,8 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                                      ("w/o Attention + Clamp", "restruct_no_ac__base", "restruct_no_ac__strict__phi1")):
             row = [label]
             for t in abl_tasks:
-                b, r = _get(res, t, base_key), _get(res, t, key)
                 ran = t in s["ablation_tasks"] or "no_ac" not in key
-                row += [cell(b, "sr"), cell(r, "sr"), cell(r, "srp")] if ran else ["—"] * 3
+                row += phi1_cells(t, base_key, key) if ran else ["—"] * 3
             rows.append(row)
         out.append(table(header, rows))
         out.append("w/o Replay: the product skeleton with the base action lists (`--replay none`); its Base SR is "
@@ -241,8 +245,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                         row += ["—"] * 3
                         continue
                     m = "restruct" if k is None else f"restruct_pmm{k}"
-                    b, r = _get(res, t, f"{m}__base"), _get(res, t, f"{m}__strict__phi1")
-                    row += [cell(b, "sr"), cell(r, "sr"), cell(r, "srp")]
+                    row += phi1_cells(t, f"{m}__base", f"{m}__strict__phi1")
                 rows.append(row)
             out.append(table(header, rows))
             out.append("Each row is trained separately (`--policy.extraction.representatives.min_episodes=K`), on "
@@ -253,8 +256,7 @@ def render_report(res: dict[str, Any], image_prefix: str = "pictures") -> str:
                 m = "restruct" if f >= 1.0 else f"restruct_data{round(100 * f)}"
                 row = [f"**ReStruct ({round(100 * f)} % demos)**" if f >= 1.0 else f"- {round(100 * f)} % demos"]
                 for t in ab:
-                    b, r = _get(res, t, f"{m}__base"), _get(res, t, f"{m}__strict__phi1")
-                    row += [cell(b, "sr"), cell(r, "sr"), cell(r, "srp")]
+                    row += phi1_cells(t, f"{m}__base", f"{m}__strict__phi1")
                 rows.append(row)
             out.append(table(header, rows))
             out.append("The controller is trained on the first X % of the demonstrations (`--dataset.episodes`); "
