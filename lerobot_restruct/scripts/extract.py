@@ -13,11 +13,11 @@ import argparse
 import json
 import sys
 import typing
-from dataclasses import fields, is_dataclass
+from dataclasses import is_dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from lerobot_restruct.skeleton.extract.config import FLAT_KEYS, ExtractionConfig
+from lerobot_restruct.skeleton.extract.config import FLAT_KEYS, ExtractionConfig, settings
 from lerobot_restruct.skeleton.pmm import SkeletonError
 
 
@@ -104,9 +104,7 @@ def _setting_types(cls: type, prefix: str = "") -> dict[str, type]:
     """``{dotted name: bool | int | float | str}`` of every leaf setting (``seed``, ``alphabet.noise_frames``)."""
     hints = typing.get_type_hints(cls)
     out: dict[str, type] = {}
-    for f in fields(cls):
-        if not f.init:  # the hidden old flat names: their aliases are added by build_parser
-            continue
+    for f in settings(cls):  # not the hidden old flat names: their aliases are added by build_parser
         hint = hints[f.name]
         if is_dataclass(hint):
             out.update(_setting_types(hint, f"{prefix}{f.name}."))  # type: ignore[arg-type]

@@ -8,13 +8,17 @@ alternatives measured): docs/extraction.md and BENCHMARKS.md.
 
 Files written before the groups existed (flat keys such as ``rnn_epochs``: checkpoints' ``config.json``,
 skeletons' ``meta["config"]``, ready configs) are read through :data:`FLAT_KEYS`, the one table from the old
-flat names to the grouped ones: by :meth:`ExtractionConfig.from_dict`, and by draccus through hidden fields.
+flat names to the grouped ones: by :meth:`ExtractionConfig.from_dict`, and by draccus through hidden fields. An old
+flat flag (``lerobot-train --policy.extraction.rnn_epochs=3``) still sets its grouped setting, with a logged warning
+that names the new flag (``--policy.extraction.rnn.epochs``).
 """
 
 from __future__ import annotations
 
+import argparse
+import logging
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass, field, fields, is_dataclass, make_dataclass
+from dataclasses import Field, asdict, dataclass, field, fields, is_dataclass, make_dataclass
 from typing import Any, Literal, get_args
 
 import draccus
@@ -28,6 +32,9 @@ StateKind = Literal["history", "phase"]
 NoiseFrames = Literal["symbol", "nearest"]
 
 FEATURE_TYPES: tuple[str, ...] = get_args(FeatureType)
+OLD_FLAT_NAME = "restruct_old_flat_name"  # field metadata key that marks ExtractionConfig's hidden old flat names
+
+logger = logging.getLogger(__name__)
 
 
 def _check_ranges(
@@ -228,12 +235,37 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
         "temperature", "contrastive_weight", "progress_weight", "action_weight")},
 }
 
-# The old flat names as hidden fields of ExtractionConfig (not constructor arguments, never compared, printed, saved or
-# offered on the command line): draccus decodes an old config.json's flat ``extraction`` through them, setting each
-# after construction, and ExtractionConfig.__setattr__ moves the value into its group.
-_OldFlatKeys = make_dataclass(
-    "_OldFlatKeys", [(old, Any, field(default=None, init=False, repr=False, compare=False)) for old in FLAT_KEYS]
-)
+
+class _OldFlatFlag(argparse.Action):
+    """An old flat flag (``--policy.extraction.rnn_epochs=3``): its value goes to the grouped flag's destination
+    (``policy.extraction.rnn.epochs``) and a warning names the new flag. draccus builds one per hidden field."""
+
+    def __init__(self, option_strings: list[str], dest: str, grouped_name: str, **kwargs: Any) -> None:
+        kwargs = {k: v for k, v in kwargs.items() if k in ("default", "required", "help", "metavar", "type")}
+        super().__init__(option_strings, dest, **kwargs)
+        prefix, _, _ = dest.rpartition(".")  # "policy.extraction" under lerobot-train, "extraction" in RestructConfig
+        self.grouped_dest = f"{prefix}.{grouped_name}" if prefix else grouped_name
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        logger.warning("%s is deprecated; it is now --%s", option_string, self.grouped_dest)
+        setattr(namespace, self.grouped_dest, values)
+
+
+# The old flat names as hidden fields of ExtractionConfig (keyword-only, never compared, printed or saved, and hidden
+# from --help): draccus decodes an old config.json's flat ``extraction`` through them (ExtractionConfig moves each value
+# into its group), and takes an old flat flag through _OldFlatFlag.
+_OldFlatKeys = make_dataclass("_OldFlatKeys", [
+    (old, Any, field(default=None, kw_only=True, repr=False, compare=False, metadata={
+        OLD_FLAT_NAME: True,
+        "custom_args": {"action": _OldFlatFlag, "grouped_name": f"{group}.{name}", "help": argparse.SUPPRESS}}))
+    for old, (group, name) in FLAT_KEYS.items()
+])
+
+
+def settings(cls: type) -> list[Field[Any]]:
+    """The fields of an extraction settings dataclass, without ExtractionConfig's hidden old flat names."""
+    return [f for f in fields(cls) if not f.metadata.get(OLD_FLAT_NAME)]
 
 
 @dataclass
@@ -257,15 +289,21 @@ class ExtractionConfig(_OldFlatKeys):
     num_threads: int = 1  # torch intra-op threads (1 keeps shared CPUs usable and results exact)
 
     def __post_init__(self) -> None:
+        for old in [old for old in FLAT_KEYS if old in self.__dict__]:  # given to __init__, before the groups
+            setattr(self, old, self.__dict__.pop(old))  # now into their groups
         check_literal_fields(self, "extraction.")
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name in FLAT_KEYS:  # an old flat key (see _OldFlatKeys): the value goes into its group
-            if value is not None:  # None: the hidden field's default, which __init__ sets
-                group, key = FLAT_KEYS[name]
-                settings = getattr(self, group)
-                setattr(settings, key, value)
-                check_literal_fields(settings, f"extraction.{group}.")
+            group, key = FLAT_KEYS[name]
+            if value is None:  # the hidden field's default, which __init__ sets
+                return
+            if group not in self.__dict__:  # __init__ sets the hidden fields first: __post_init__ moves the value
+                self.__dict__[name] = value
+                return
+            group_settings = getattr(self, group)
+            setattr(group_settings, key, value)
+            check_literal_fields(group_settings, f"extraction.{group}.")
             return
         super().__setattr__(name, value)
 
@@ -292,7 +330,7 @@ class ExtractionConfig(_OldFlatKeys):
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict of the settings (for ``Skeleton.meta`` and ``config.json``)."""
-        return {f.name: _plain(getattr(self, f.name)) for f in fields(self) if f.init}
+        return {f.name: _plain(getattr(self, f.name)) for f in settings(self)}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ExtractionConfig:
@@ -324,7 +362,7 @@ def _build(cls: type, d: dict[str, Any], where: str) -> Any:
     """``cls(**d)``, the group dicts of an ``ExtractionConfig`` built into their dataclasses; unknown keys raise."""
     if not isinstance(d, dict):
         raise ValueError(f"{where} must be a JSON object of settings, got {type(d).__name__}")
-    names = {f.name for f in fields(cls) if f.init}
+    names = {f.name for f in settings(cls)}
     unknown = sorted(set(d) - names)
     if unknown:
         raise ValueError(f"unknown extraction settings {unknown} in {where}; valid ones are {sorted(names)}")
