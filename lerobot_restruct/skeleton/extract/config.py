@@ -241,6 +241,7 @@ class _OldFlatFlag(argparse.Action):
     (``policy.extraction.rnn.epochs``) and a warning names the new flag. draccus builds one per hidden field."""
 
     def __init__(self, option_strings: list[str], dest: str, grouped_name: str, **kwargs: Any) -> None:
+        # draccus hands a custom action every option it made for the field; argparse.Action takes these of them.
         kwargs = {k: v for k, v in kwargs.items() if k in ("default", "required", "help", "metavar", "type")}
         super().__init__(option_strings, dest, **kwargs)
         prefix, _, _ = dest.rpartition(".")  # "policy.extraction" under lerobot-train, "extraction" in RestructConfig
