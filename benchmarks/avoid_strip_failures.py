@@ -4,11 +4,11 @@ Usage:
     python benchmarks/avoid_strip_failures.py POLICY_PATH [--seeds 0-49] [--all] [--xy_plot FILE.png]
 
 For each env seed (``lerobot-restruct eval``'s episode ``e`` of eval seed ``s`` is env seed ``s * 100003 + e``)
-it rolls the policy out and reports: the strip's side, whether the object came near the strip, success, and for
-a failure where it ended: the object's final xy and height, whether the gripper is still closed on it, the step
-at which it was let go (or "never"), and the tracker's last product state with the length and gripper clamp
-range of the list it acts on (BENCHMARKS.md, "avoid_strip (issue 19)"). ``--xy_plot`` draws the object's xy
-paths, successes green and failures red, strip rectangles grey.
+it rolls the policy out and reports: the strip's side, whether the object came near the strip, success, and
+for a failure where it ended: the object's final xy and height, whether the fingers still touch it, the step
+at which the gripper was first commanded open after the lift (or "never"), and the tracker's last product
+state with the length and gripper clamp range of the list it acts on (BENCHMARKS.md, "avoid_strip (issue
+19)"). ``--xy_plot`` draws the object's xy paths, successes green and failures red, strip rectangles grey.
 """
 
 from __future__ import annotations
@@ -39,18 +39,18 @@ def rollout(policy: Any, pre: Any, post: Any, env: Any, task: Any, seed: int) ->
     inner = env.unwrapped
     obs, _ = env.reset(seed=seed)
     policy.reset()
-    path, near, released, success = [], False, None, False
+    path, near, lifted, released, success = [], False, False, None, False
     t = 0
     for t in range(task.max_episode_steps):
         batch = preprocess_observation({k: np.stack([v]) for k, v in obs.items()})
         batch["task"] = [task.description]
         with torch.inference_mode():
             action = post(policy.select_action(pre(batch))).numpy()[0]
-        held_before = "holding_object" in inner._compute_labels()
         obs, _, term, trunc, info = env.step(action)
         labels = info["labels"]
         near |= "near_obstacle" in labels
-        if held_before and "holding_object" not in labels and released is None:
+        lifted |= "object_lifted" in labels
+        if lifted and released is None and action[-1] < 0:  # the first opening command after the lift
             released = t
         path.append(inner.pot_pos()[:2].copy())
         if info.get("is_success"):
@@ -65,7 +65,7 @@ def rollout(policy: Any, pre: Any, post: Any, env: Any, task: Any, seed: int) ->
     return {
         "seed": seed, "side": "+y" if inner.strip_xy[1] > 0 else "-y", "strip": inner.strip_xy, "near": near,
         "success": success, "steps": t + 1, "pot": pot, "goal_dist": float(np.linalg.norm(pot[:2] - GOAL)),
-        "held": "holding_object" in inner._compute_labels(), "released": released,
+        "held": inner.finger_touching(inner._pot_geoms), "released": released,
         "state": policy.current_states[0], "list_n": int(mask.sum()),
         "list_grip": (float(grips.min()), float(grips.max())), "path": np.array(path),
     }
@@ -73,13 +73,10 @@ def rollout(policy: Any, pre: Any, post: Any, env: Any, task: Any, seed: int) ->
 
 def kind(r: dict[str, Any]) -> str:
     """A short class of a failed episode."""
-    if r["held"]:
-        return "holds the object until the step limit"
+    where = "in the goal region" if r["goal_dist"] < GOAL_TOL else "outside the goal region"
     if r["released"] is None:
-        return "never let go, object not held (dropped?)"
-    if r["goal_dist"] >= GOAL_TOL:
-        return "let go outside the goal region"
-    return "let go in the goal region, not resting"
+        return f"never opens, fingers {'on' if r['held'] else 'off'} the object, {where}"
+    return f"opens {where}"
 
 
 def main() -> None:
@@ -99,13 +96,13 @@ def main() -> None:
         tally[(r["side"], what)] += 1
         if args.all or not r["success"]:
             grip = f" list grip [{r['list_grip'][0]:+.0f}, {r['list_grip'][1]:+.0f}]"
-            print(f"seed {r['seed']:6d} strip {r['side']} near={r['near']!s:5s} {what:40s} steps {r['steps']:3d} "
+            print(f"seed {r['seed']:6d} strip {r['side']} near={r['near']!s:5s} {what:55s} steps {r['steps']:3d} "
                   f"object ({r['pot'][0]:.3f}, {r['pot'][1]:+.3f}, {r['pot'][2]:.3f}) goal dist {r['goal_dist']:.3f} "
                   f"released at {r['released']} state {r['state']} list n={r['list_n']}{grip}")
     print(f"\n{args.policy_path}: {sum(r['success'] for r in results)} / {len(results)} successes; "
           f"near pass in {sum(r['near'] for r in results)}")
     for (side, what), n in sorted(tally.items()):
-        print(f"  strip {side}: {what:40s} {n}")
+        print(f"  strip {side}: {what:55s} {n}")
     if args.xy_plot:
         import matplotlib
 
