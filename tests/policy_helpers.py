@@ -1,17 +1,24 @@
 """Hand-made skeletons and tiny policies for the tests of several folders (no dataset needed): the policy
-tests' two-branch skeleton, a tiny policy on it, a tiny image policy trained by lerobot-train, and a
-stack_cube-shaped checkpoint."""
+tests' two-branch skeleton and observations near its clusters, a skeleton's JSON for before/after checks,
+a tiny policy and a saved tiny checkpoint (on any skeleton, or on a stack_cube-shaped one), and a tiny
+image policy trained by lerobot-train."""
 
 from __future__ import annotations
 
-import os
+import json
 import subprocess
-import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+import torch
+from command_env import BIN, command_env
 
 from lerobot_restruct.skeleton import PMM, Alphabet, Edge, Skeleton, Trajectory, fill_action_lists
+
+if TYPE_CHECKING:
+    from lerobot_restruct.configuration_restruct import RestructConfig
+    from lerobot_restruct.modeling_restruct import RestructPolicy
 
 STATE_DIM = 3
 ACTION_DIM = 2
@@ -65,6 +72,11 @@ def make_skeleton(seed: int = 0) -> Skeleton:
     return Skeleton(pmm, alphabet, trajs, feature_keys=["observation.state"]).validate()
 
 
+def skeleton_json(sk: Skeleton) -> str:
+    """The skeleton's JSON with sorted keys: equal strings, equal skeletons (a check that nothing mutated it)."""
+    return json.dumps(sk.to_json(), sort_keys=True)
+
+
 def raw_obs(skeleton: Skeleton, symbol: str, rng: np.random.Generator | None = None) -> np.ndarray:
     """A raw observation whose normalised feature is near ``symbol``'s centroid."""
     a = skeleton.alphabet
@@ -72,36 +84,67 @@ def raw_obs(skeleton: Skeleton, symbol: str, rng: np.random.Generator | None = N
     return (z * np.asarray(a.std) + np.asarray(a.mean)).astype(np.float32)
 
 
-def tiny_policy(skeleton: Skeleton | None = None, state_dim: int = STATE_DIM, action_dim: int = ACTION_DIM):
-    """A small RestructPolicy in eval mode on ``skeleton`` (default ``make_skeleton()``), seeded with 0."""
-    import torch
+def state_batch(skeleton: Skeleton, symbols: list[str]) -> dict[str, torch.Tensor]:
+    """A batch of ``observation.state`` rows, row i near ``symbols[i]``'s centroid (see ``raw_obs``)."""
+    return {"observation.state": torch.from_numpy(np.stack([raw_obs(skeleton, s) for s in symbols]))}
+
+
+def tiny_config(skeleton: Skeleton, state_dim: int, action_dim: int, env_dim: int = 0) -> RestructConfig:
+    """A small CPU RestructConfig on ``skeleton``: ``observation.state``, plus ``observation.environment_state``
+    when ``env_dim`` is not 0."""
     from lerobot.configs import FeatureType, PolicyFeature
 
     from lerobot_restruct.configuration_restruct import RestructConfig
-    from lerobot_restruct.modeling_restruct import RestructPolicy
 
-    torch.manual_seed(0)
-    cfg = RestructConfig(
-        skeleton=(skeleton or make_skeleton()).to_json(),
+    inputs = {"observation.state": PolicyFeature(FeatureType.STATE, (state_dim,))}
+    if env_dim:
+        inputs["observation.environment_state"] = PolicyFeature(FeatureType.ENV, (env_dim,))
+    return RestructConfig(
+        skeleton=skeleton.to_json(),
         device="cpu",
-        input_features={"observation.state": PolicyFeature(FeatureType.STATE, (state_dim,))},
+        input_features=inputs,
         output_features={"action": PolicyFeature(FeatureType.ACTION, (action_dim,))},
         encoder_hidden_dims=[16],
         embed_dim=8,
         residual_hidden_dims=[16],
         attention_dim=8,
     )
-    p = RestructPolicy(cfg)
+
+
+def tiny_policy(skeleton: Skeleton | None = None, state_dim: int = STATE_DIM,
+                action_dim: int = ACTION_DIM) -> RestructPolicy:
+    """A small RestructPolicy in eval mode on ``skeleton`` (default ``make_skeleton()``), seeded with 0."""
+    from lerobot_restruct.modeling_restruct import RestructPolicy
+
+    torch.manual_seed(0)
+    p = RestructPolicy(tiny_config(skeleton or make_skeleton(), state_dim, action_dim))
     p.eval()
     return p
 
 
+def save_tiny_checkpoint(out: Path, skeleton: Skeleton, state_dim: int, action_dim: int, env_dim: int = 0) -> Path:
+    """A pretrained_model folder as lerobot-train writes it: config and weights of ``tiny_config``'s policy (seeded
+    with 0, untrained), and processors that normalise with mean 0 and std 1."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_restruct.modeling_restruct import RestructPolicy
+
+    torch.manual_seed(0)
+    cfg = tiny_config(skeleton, state_dim, action_dim, env_dim)
+    RestructPolicy(cfg).save_pretrained(out)
+    dims = {"observation.state": state_dim} | ({"observation.environment_state": env_dim} if env_dim else {})
+    dims["action"] = action_dim
+    stats = {key: {"mean": torch.zeros(dim), "std": torch.ones(dim)} for key, dim in dims.items()}
+    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
+    pre.save_pretrained(out)
+    post.save_pretrained(out)
+    return out
+
+
 def train_tiny_image_policy(root: Path, out_dir: Path, steps: int, *extra: str) -> Path:
     """``lerobot-train`` a tiny restruct with images on ``root`` for ``steps`` steps; the checkpoint folder."""
-    env = dict(os.environ, HF_HUB_OFFLINE="1", OMP_NUM_THREADS="1")
-    env.setdefault("MUJOCO_GL", "egl")
     cmd = [
-        str(Path(sys.executable).parent / "lerobot-train"),
+        str(BIN / "lerobot-train"),
         "--policy.type=restruct",
         "--dataset.repo_id=local/stack_cube",
         f"--dataset.root={root}",
@@ -118,7 +161,7 @@ def train_tiny_image_policy(root: Path, out_dir: Path, steps: int, *extra: str) 
         f"--save_freq={steps}",
         f"--output_dir={out_dir}",
     ]
-    run = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=command_env())
     assert run.returncode == 0, run.stderr[-4000:]
     return out_dir / "checkpoints" / "last" / "pretrained_model"
 
@@ -158,28 +201,6 @@ def stack_cube_skeleton(state_dim: int = 7, env_dim: int = 6, action_dim: int = 
 
 
 def save_checkpoint(out: Path, state_dim: int = 7, env_dim: int = 6, action_dim: int = 4) -> Path:
-    """A pretrained_model folder as lerobot-train writes it: config (with the skeleton), weights, processors."""
-    import torch
-    from lerobot.configs import FeatureType, PolicyFeature
-    from lerobot.policies.factory import make_pre_post_processors
-
-    from lerobot_restruct.configuration_restruct import RestructConfig
-    from lerobot_restruct.modeling_restruct import RestructPolicy
-
-    torch.manual_seed(0)
-    cfg = RestructConfig(
-        skeleton=stack_cube_skeleton(state_dim, env_dim, action_dim).to_json(),
-        device="cpu",
-        input_features={"observation.state": PolicyFeature(FeatureType.STATE, (state_dim,)),
-                        "observation.environment_state": PolicyFeature(FeatureType.ENV, (env_dim,))},
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (action_dim,))},
-        encoder_hidden_dims=[16], embed_dim=8, residual_hidden_dims=[16], attention_dim=8,
-    )
-    RestructPolicy(cfg).save_pretrained(out)
-    stats = {"observation.state": {"mean": torch.zeros(state_dim), "std": torch.ones(state_dim)},
-             "observation.environment_state": {"mean": torch.zeros(env_dim), "std": torch.ones(env_dim)},
-             "action": {"mean": torch.zeros(action_dim), "std": torch.ones(action_dim)}}
-    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
-    pre.save_pretrained(out)
-    post.save_pretrained(out)
-    return out
+    """``save_tiny_checkpoint`` on ``stack_cube_skeleton``: shaped like a checkpoint trained on stack_cube."""
+    skeleton = stack_cube_skeleton(state_dim, env_dim, action_dim)
+    return save_tiny_checkpoint(out, skeleton, state_dim, action_dim, env_dim)

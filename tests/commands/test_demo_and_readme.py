@@ -7,16 +7,14 @@ commands (extract, lerobot-eval, eval CLI, steering from Python and the CLI) the
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
+from command_env import BIN, command_env
 
-BIN = Path(sys.executable).parent
-ENV = dict(os.environ, HF_HUB_OFFLINE="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), OMP_NUM_THREADS="1")
+ENV = command_env()
 
 
 def _run(*cmd: str, timeout: int = 600) -> str:

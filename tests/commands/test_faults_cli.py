@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -22,6 +21,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from command_env import command_env
 from policy_helpers import save_checkpoint, stack_cube_skeleton
 
 from lerobot_restruct.envs import get_task
@@ -440,9 +440,8 @@ def test_top_level_passes_refusals_on_and_turns_ctrl_c_into_a_message(
 
 def _start(args: list[str], cwd: Path) -> subprocess.Popen[str]:
     exe = Path(sys.executable).with_name("lerobot-restruct")
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    return subprocess.Popen([str(exe), *args], cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    return subprocess.Popen([str(exe), *args], cwd=cwd, env=command_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
 
 
 def test_no_traceback_end_to_end(checkpoint: Path, fake_dataset: Path, tmp_path: Path) -> None:

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from command_env import command_env
 from policy_helpers import save_checkpoint  # the tiny stack_cube-shaped restruct checkpoint
 
 PLUGIN_DIR = Path(__file__).parent / "eval_plugin"
@@ -26,13 +27,7 @@ PLUGIN_DIR = Path(__file__).parent / "eval_plugin"
 def test_lerobot_eval_runs_stack_cube_with_a_scripted_policy(tmp_path: Path, mode: str) -> None:
     exe = Path(sys.executable).with_name("lerobot-eval")
     assert exe.exists(), f"lerobot-eval not installed next to {sys.executable}"
-    env = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join([str(PLUGIN_DIR), os.environ.get("PYTHONPATH", "")]),
-        "HF_HUB_OFFLINE": "1",
-        "OMP_NUM_THREADS": "1",
-        "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
-    }
+    env = command_env(PYTHONPATH=os.pathsep.join([str(PLUGIN_DIR), os.environ.get("PYTHONPATH", "")]))
     out_dir = tmp_path / "eval"
     cmd = [
         str(exe),
@@ -55,9 +50,8 @@ def test_lerobot_eval_runs_stack_cube_with_a_scripted_policy(tmp_path: Path, mod
 
 def _lerobot_eval(args: list[str]) -> subprocess.CompletedProcess:
     exe = Path(sys.executable).with_name("lerobot-eval")
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     return subprocess.run([str(exe), "--policy.device=cpu", "--eval.n_episodes=1", "--eval.batch_size=1", *args],
-                          env=env, capture_output=True, text=True, timeout=600)
+                          env=command_env(), capture_output=True, text=True, timeout=600)
 
 
 @pytest.fixture(scope="module")

@@ -71,8 +71,3 @@ def evaluate_by_definition(f: A.Formula, trace: Sequence[Letter]) -> bool:
 
 def _until(a: list[bool], b: list[bool], i: int, n: int) -> bool:
     return any(b[k] and all(a[j] for j in range(i, k)) for k in range(i, n))
-
-
-
-def _until(a: list[bool], b: list[bool], i: int, n: int) -> bool:
-    return any(b[k] and all(a[j] for j in range(i, k)) for k in range(i, n))

@@ -2,22 +2,19 @@
 
 from __future__ import annotations
 
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from command_env import BIN, command_env
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.processor import PolicyProcessorPipeline
 from policy_helpers import train_tiny_image_policy
 
 from lerobot_restruct.configuration_restruct import RestructConfig
 from lerobot_restruct.processor_restruct import image_input_size, make_restruct_pre_post_processors
-
-BIN = Path(sys.executable).parent
 
 
 def _config(image_hw: tuple[int, int] | None = (96, 96), **kw) -> RestructConfig:
@@ -97,12 +94,6 @@ def test_the_saved_preprocessor_keeps_the_resize(tmp_path: Path) -> None:
     assert loaded(_obs(480, 480))["observation.image"].shape == (1, 3, 96, 96)
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env.update(HF_HUB_OFFLINE="1", OMP_NUM_THREADS="1", MUJOCO_GL=env.get("MUJOCO_GL", "egl"))
-    return env
-
-
 @pytest.mark.gl
 @pytest.mark.slow
 def test_a_checkpoint_trained_on_96px_acts_in_an_env_rendering_120x160(tmp_path: Path) -> None:
@@ -149,7 +140,7 @@ def test_a_checkpoint_trained_on_96px_acts_in_an_env_rendering_120x160(tmp_path:
         "--eval.batch_size=1",
         f"--output_dir={eval_dir}",
     ]
-    run = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=_env())
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=command_env())
     assert run.returncode == 0, run.stderr[-4000:]
     assert (eval_dir / "eval_info.json").is_file()
 

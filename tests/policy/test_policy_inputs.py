@@ -12,10 +12,10 @@ import copy
 from pathlib import Path
 from types import SimpleNamespace
 
-import numpy as np
 import pytest
 import torch
 from policy_helpers import ACTION_DIM, STATE_DIM, make_skeleton, raw_obs
+from policy_helpers import state_batch as _obs
 from policy_helpers import tiny_policy as _policy
 
 from lerobot_restruct.modeling_restruct import RestructPolicy
@@ -25,10 +25,6 @@ from lerobot_restruct.steering import steer_policy
 from lerobot_restruct.steering.errors import SteeringError
 
 torch.set_num_threads(1)
-
-
-def _obs(sk: Skeleton, symbols: list[str]) -> dict[str, torch.Tensor]:
-    return {"observation.state": torch.from_numpy(np.stack([raw_obs(sk, s) for s in symbols]))}
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])

@@ -6,24 +6,17 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+from command_env import BIN, command_env
 
-BIN = Path(sys.executable).parent
 EXTRACT_FAST = ["--policy.extraction.rnn.epochs=2", "--policy.extraction.rnn.steps_per_epoch=8"]
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env.update(HF_HUB_OFFLINE="1", OMP_NUM_THREADS="1", MUJOCO_GL=env.get("MUJOCO_GL", "egl"))
-    return env
-
-
 def _run(cmd: list[str], timeout: int = 400) -> subprocess.CompletedProcess:
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=_env())
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=command_env())
     assert out.returncode == 0, f"{' '.join(cmd)} failed:\n{out.stdout[-3000:]}\n{out.stderr[-6000:]}"
     return out
 

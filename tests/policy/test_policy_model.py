@@ -14,6 +14,7 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 from policy_helpers import ACTION_DIM, STATE_DIM, make_skeleton, raw_obs
+from policy_helpers import state_batch as _obs
 
 from lerobot_restruct.configuration_restruct import RestructConfig
 from lerobot_restruct.modeling_restruct import RestructPolicy
@@ -43,10 +44,6 @@ def _policy(skeleton: Skeleton | None = None, seed: int = 0, **kw) -> RestructPo
     p = RestructPolicy(_config(skeleton or make_skeleton(), **kw))
     p.eval()
     return p
-
-
-def _obs(skeleton: Skeleton, symbols: list[str]) -> dict[str, torch.Tensor]:
-    return {"observation.state": torch.from_numpy(np.stack([raw_obs(skeleton, s) for s in symbols]))}
 
 
 @pytest.fixture(scope="module")

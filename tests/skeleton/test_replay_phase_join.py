@@ -5,9 +5,9 @@ Hand-made skeletons and DFAs (no extraction, no formula compiler), so the tests 
 
 from __future__ import annotations
 
-import json
-
 import pytest
+from policy_helpers import skeleton_json as _dump
+from skeleton_builders import trajectory
 
 from lerobot_restruct.logic import DFA
 from lerobot_restruct.skeleton import (
@@ -25,12 +25,10 @@ from lerobot_restruct.skeleton import (
 )
 
 
-def _traj(ep: int, symbols: str, states: list[str]) -> Trajectory:
+def _phase_traj(ep: int, symbols: str, states: list[str]) -> Trajectory:
     """Observations that depend on the phase only: demos in one phase are in the same physical state,
     so compositional replay may join them there (junctions are checked on the observations)."""
-    n = len(symbols)
-    return Trajectory(ep, list(symbols), states, [[float(ep), float(t)] for t in range(n)], list(range(n)),
-                      [[float("xabc".index(sym)), 0.0] for sym in symbols])
+    return trajectory(ep, symbols, states, features=[[float("xabc".index(sym)), 0.0] for sym in symbols])
 
 
 def _history_skeleton() -> Skeleton:
@@ -40,9 +38,9 @@ def _history_skeleton() -> Skeleton:
     are never shared after the first step, no stitching at PMM states) does a, then b, then c.
     """
     trajs = [
-        _traj(0, "xaaxxbbx", ["q0", "t0", "a0", "a0", "u0", "u0", "b0", "b0", "v0"]),
-        _traj(1, "xbbxxccx", ["q0", "t1", "b1", "b1", "u1", "u1", "c1", "c1", "v1"]),
-        _traj(2, "xccxxaax", ["q0", "t2", "c2", "c2", "u2", "u2", "a2", "a2", "v2"]),
+        _phase_traj(0, "xaaxxbbx", ["q0", "t0", "a0", "a0", "u0", "u0", "b0", "b0", "v0"]),
+        _phase_traj(1, "xbbxxccx", ["q0", "t1", "b1", "b1", "u1", "u1", "c1", "c1", "v1"]),
+        _phase_traj(2, "xccxxaax", ["q0", "t2", "c2", "c2", "u2", "u2", "a2", "a2", "v2"]),
     ]
     keys = sorted({(tr.states[t], s, tr.states[t + 1]) for tr in trajs for t, s in enumerate(tr.symbols)})
     states = ["q0"] + sorted({q for tr in trajs for q in tr.states} - {"q0"})
@@ -63,10 +61,6 @@ def _a_b_c() -> DFA:
             (3, 3, 3, 3),  # dead
             (4, 4, 4, 4))  # a, b, c: accepting sink
     return DFA(tuple("xabc"), rows, frozenset({4}), 0, "(!b U a) & (!c U b) & F c")
-
-
-def _dump(sk: Skeleton) -> str:
-    return json.dumps(sk.to_json(), sort_keys=True)
 
 
 def test_phase_quotient_identifies_the_history_copies_of_a_phase() -> None:

@@ -5,7 +5,6 @@ DFAs are hand-built with the ``DFA`` class so these tests do not depend on the f
 
 from __future__ import annotations
 
-import json
 import math
 import shutil
 from collections import deque
@@ -14,6 +13,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from policy_helpers import skeleton_json as _dump
+from skeleton_builders import trajectory as _traj
 
 from lerobot_restruct.logic import DFA
 from lerobot_restruct.skeleton import (
@@ -41,13 +42,6 @@ from lerobot_restruct.skeleton import (
 from lerobot_restruct.skeleton.replay import with_fallback
 
 # -- builders -------------------------------------------------------------------------
-
-
-def _traj(ep: int, symbols: str, states: list[str], labels: list[list[str]] | None = None) -> Trajectory:
-    n = len(symbols)
-    feats = [[float(ep), float(t)] for t in range(n)]
-    return Trajectory(ep, list(symbols), states, [[float(ep), float(t)] for t in range(n)], list(range(n)), feats,
-                      labels)
 
 
 def _skeleton(edges: list[tuple[str, str, str]], trajs: list[Trajectory], symbols: str, states: list[str]) -> Skeleton:
@@ -113,10 +107,6 @@ def _skills() -> Skeleton:
 def _b_then_c() -> DFA:
     """F(b & F c) over {x, a, b, c}."""
     return _dfa("xabc", {0: {"b": 1}, 1: {"c": 2}}, {2}, 3, "F(b & F c)")
-
-
-def _dump(sk: Skeleton) -> str:
-    return json.dumps(sk.to_json(), sort_keys=True)
 
 
 def _edge_keys(pmm: PMM) -> set[tuple[str, str, str]]:

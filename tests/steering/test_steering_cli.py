@@ -9,11 +9,10 @@ from pathlib import Path
 import pytest
 import torch
 from _steering_skeleton import RED, make_skeleton
-from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
-from lerobot.policies.factory import make_pre_post_processors
+from lerobot.configs import PreTrainedConfig
 from lerobot.processor import PolicyProcessorPipeline
+from policy_helpers import save_tiny_checkpoint
 
-from lerobot_restruct.configuration_restruct import RestructConfig
 from lerobot_restruct.modeling_restruct import RestructPolicy
 from lerobot_restruct.scripts.steer import build_parser, main, resolve_named_preference
 
@@ -23,25 +22,8 @@ torch.set_num_threads(1)
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A pretrained_model folder as lerobot-train writes it: config, weights, processor pipelines."""
-    torch.manual_seed(0)
-    cfg = RestructConfig(
-        skeleton=make_skeleton().to_json(),
-        device="cpu",
-        input_features={"observation.state": PolicyFeature(FeatureType.STATE, (2,))},
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))},
-        encoder_hidden_dims=[16],
-        embed_dim=8,
-        residual_hidden_dims=[16],
-        attention_dim=8,
-    )
     out = tmp_path_factory.mktemp("ckpt") / "pretrained_model"
-    RestructPolicy(cfg).save_pretrained(out)
-    stats = {"observation.state": {"mean": torch.zeros(2), "std": torch.ones(2)},
-             "action": {"mean": torch.zeros(2), "std": torch.ones(2)}}
-    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
-    pre.save_pretrained(out)
-    post.save_pretrained(out)
-    return out
+    return save_tiny_checkpoint(out, make_skeleton(), state_dim=2, action_dim=2)
 
 
 def test_steer_writes_a_loadable_checkpoint(checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

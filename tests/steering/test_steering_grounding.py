@@ -2,18 +2,13 @@
 
 from __future__ import annotations
 
-import json
-
 import pytest
 from _steering_skeleton import RED, make_skeleton
+from policy_helpers import skeleton_json as _frozen
 
 from lerobot_restruct.logic import Atom, Eventually, Or, evaluate, parse
 from lerobot_restruct.steering.errors import GroundingError, SteeringError
 from lerobot_restruct.steering.grounding import ground_labels, known_labels, label_fractions, substitute_atoms
-
-
-def _frozen(sk) -> str:
-    return json.dumps(sk.to_json(), sort_keys=True)
 
 
 def test_majority_label_becomes_a_disjunction_without_refinement() -> None:

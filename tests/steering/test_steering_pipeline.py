@@ -11,6 +11,7 @@ import pytest
 import torch
 from _scripted_vlm import ScriptedVLM
 from _steering_skeleton import RED, make_skeleton
+from policy_helpers import skeleton_json as _frozen
 from policy_helpers import tiny_policy
 
 from lerobot_restruct.modeling_restruct import RestructPolicy
@@ -21,10 +22,6 @@ from lerobot_restruct.steering.translator import VLMTranslator
 from lerobot_restruct.steering.vlm_prompts import pick_representatives
 
 torch.set_num_threads(1)
-
-
-def _frozen(sk: Skeleton) -> str:
-    return json.dumps(sk.to_json(), sort_keys=True)
 
 
 def _episodes_in_actions(sk: Skeleton) -> set[int]:
