@@ -93,7 +93,11 @@ def test_compositional_refuses_a_plan_no_robot_can_execute() -> None:
     assert r.replay_result.segments > 0 and r.skeleton.meta["steering"][-1]["junction"]["threshold"] is None
     # Where the physical states match, segments still join: red demos 0 and 1 share the approach (y = 0).
     ok = steer_skeleton(sk, "F(red_on_green)", replay="compositional")
-    assert ok.skeleton.meta["steering"][-1]["junction"]["threshold"] == 1.5
+    junction = ok.skeleton.meta["steering"][-1]["junction"]
+    assert junction["threshold"] == 1.5
+    assert f"junctions: threshold 1.5, {junction['joins']} positions reached by a junction; " \
+        f"{junction['fallback_edges']} edges" in ok.summary()
+    assert "junctions: threshold inf" in r.summary()
     with pytest.raises(ValueError, match="junction_threshold must be a positive number"):
         steer_skeleton(sk, "F(red_on_green)", replay="compositional", junction_threshold=0)
 
