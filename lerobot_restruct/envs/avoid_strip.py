@@ -10,7 +10,8 @@ its feasibility (the paper's "look-ahead trajectory shaping").
 
 Labels: ``holding_object`` (both pads touch it and it is off the table), ``object_lifted``,
 ``near_obstacle`` (the object's centre is within 5 cm (xy) of the strip's rectangle), ``object_at_goal``
-(the object rests in the goal region, released). Success: ``object_at_goal``.
+(the object rests in the goal region, released: no pad touches it and the hand is open). Success:
+``object_at_goal``.
 
 ``environment_state`` = ``[object xyz, strip x, strip y]`` (5 values).
 """
@@ -107,7 +108,11 @@ class AvoidStripEnv(TabletopEnv):
     def _at_goal(self) -> bool:
         p = self.pot_pos()
         resting = np.linalg.norm(p[:2] - GOAL) < GOAL_TOL and p[2] < HALF + 0.005
-        return bool(resting and not self.finger_touching(self._pot_geoms))
+        # Released: no pad contact and the hand open wider than the object (stack_cube's rule). Contact alone
+        # flickers off for a step as the closed gripper sets the object down, which ended 2-5 of 100
+        # demonstrations before their release (BENCHMARKS.md, "avoid_strip (issue 19)").
+        released = not self.finger_touching(self._pot_geoms) and self.opening > 2 * HALF + 0.01
+        return bool(resting and released)
 
     def _compute_labels(self) -> set[str]:
         labels: set[str] = set()
