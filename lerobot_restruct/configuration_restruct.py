@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Sequence
+import tempfile
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -266,3 +269,30 @@ def check_retired_option(name: str, value: Any) -> None:
             f"Only {name}={kept!r} (its old default) can be dropped; {remedy}"
         )
     logger.warning("restruct config: dropping the retired option %s=%r; %s", name, value, why)
+
+
+_TEMP_DIR_LOCK = threading.Lock()
+
+
+@contextmanager
+def _private_temp_dir() -> Iterator[None]:
+    """Run the body with ``tempfile``'s default folder set to a private one, removed afterwards.
+
+    LeRobot 0.6's ``PreTrainedConfig.from_pretrained`` copies ``config.json`` into a
+    ``NamedTemporaryFile(delete=False)`` that it never removes. A restruct ``config.json`` carries the
+    skeleton (megabytes), so every load left that much behind in ``/tmp``. The lock keeps two threads'
+    loads from sharing (and removing) one folder.
+    """
+    with _TEMP_DIR_LOCK, tempfile.TemporaryDirectory(prefix="restruct-config-") as private:
+        before = tempfile.tempdir
+        tempfile.tempdir = private
+        try:
+            yield
+        finally:
+            tempfile.tempdir = before
+
+
+def load_pretrained_config(path: str | Path, **kwargs: Any) -> PreTrainedConfig:
+    """``PreTrainedConfig.from_pretrained(path, **kwargs)`` without the temporary file it leaks (any policy type)."""
+    with _private_temp_dir():
+        return PreTrainedConfig.from_pretrained(path, **kwargs)

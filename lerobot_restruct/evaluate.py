@@ -187,11 +187,11 @@ def refuse_policy_of_another_task(config: Any) -> None:
 
 def load_policy(path: str, device: str = "cpu") -> tuple[Any, Any, Any]:
     """Load any LeRobot policy checkpoint with its pre/post processors, as lerobot-eval does."""
-    from lerobot.configs import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
     from lerobot.utils.import_utils import register_third_party_plugins
 
     from lerobot_restruct.cli_checks import UsageError, check_checkpoint
+    from lerobot_restruct.configuration_restruct import load_pretrained_config
 
     try:
         check_checkpoint(path)
@@ -199,7 +199,7 @@ def load_policy(path: str, device: str = "cpu") -> tuple[Any, Any, Any]:
         raise EvalError(str(e)) from None
     register_third_party_plugins()
     try:
-        cfg = PreTrainedConfig.from_pretrained(path)
+        cfg = load_pretrained_config(path)
     except (OSError, ValueError) as e:
         if Path(path).is_dir():
             raise

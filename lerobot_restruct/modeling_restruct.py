@@ -24,7 +24,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor, nn
 
-from .configuration_restruct import RestructConfig
+from .configuration_restruct import RestructConfig, load_pretrained_config
 from .controller import RestructController
 from .policy_skeleton import episode_behaviour_groups, frame_active_edges, resolve_skeleton, skeleton_from_json
 from .skeleton import Skeleton, SkeletonError
@@ -60,6 +60,13 @@ class RestructPolicy(PreTrainedPolicy):
 
     config_class = RestructConfig
     name = "restruct"
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: Any, *, config: Any = None, **kwargs: Any) -> RestructPolicy:
+        """LeRobot's ``from_pretrained``, with the config read by ``load_pretrained_config`` (no leaked temp file)."""
+        if config is None:  # the keyword arguments reach the config loader as in LeRobot's own from_pretrained
+            config = load_pretrained_config(pretrained_name_or_path, **kwargs)
+        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
 
     def __init__(
         self,
