@@ -108,11 +108,9 @@ class AvoidStripEnv(TabletopEnv):
     def _at_goal(self) -> bool:
         p = self.pot_pos()
         resting = np.linalg.norm(p[:2] - GOAL) < GOAL_TOL and p[2] < HALF + 0.005
-        # Released: no pad contact and the hand open wider than the object (stack_cube's rule). Contact alone
-        # flickers off for a step as the closed gripper sets the object down, which ended 2-5 of 100
-        # demonstrations before their release (BENCHMARKS.md, "avoid_strip (issue 19)").
-        released = not self.finger_touching(self._pot_geoms) and self.opening > 2 * HALF + 0.01
-        return bool(resting and released)
+        # Contact alone ended 2-5 of 100 demonstrations before their release (BENCHMARKS.md, "avoid_strip phi2
+        # below target: the cause"): ``released`` also asks for an open hand.
+        return bool(resting and self.released(self._pot_geoms, HALF))
 
     def _compute_labels(self) -> set[str]:
         labels: set[str] = set()

@@ -308,6 +308,12 @@ class TabletopEnv(gym.Env):
         """Either finger pad touches the given geoms."""
         return self.touching(np.array([self._left_pad, self._right_pad]), geoms)
 
+    def released(self, geoms: np.ndarray, half_width: float) -> bool:
+        """The gripper has let go of an object ``2 * half_width`` wide: no pad touches it and the fingers opened
+        clear of it. Contact alone is not enough: it flickers off for a step as a closed gripper sets an object
+        down."""
+        return not self.finger_touching(geoms) and self.opening > 2 * half_width + 0.01
+
     def body_pos(self, body: str) -> np.ndarray:
         """World position of a body (a copy)."""
         return self.data.body(body).xpos.copy()

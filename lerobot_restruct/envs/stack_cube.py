@@ -99,9 +99,7 @@ class StackCubeEnv(TabletopEnv):
         for top, bottom in (("red", "green"), ("green", "red")):
             if self._on_top(top, bottom):
                 static = np.linalg.norm(self.body_linvel(f"{top}_cube")) < STATIC_SPEED
-                # Released: no finger touches it and the fingers opened clear of it (not just a lucky gap).
-                released = not self.finger_touching(self._geoms[top]) and self.opening > 2 * HALF + 0.01
-                if static and released:
+                if static and self.released(self._geoms[top], HALF):
                     return True
         return False
 

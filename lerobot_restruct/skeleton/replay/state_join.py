@@ -74,7 +74,6 @@ def _state_join(
         raise SteeringError(
             _no_success_message(dfa, rejected, len(trajs), "compositional", junction_threshold), rejected
         )
-    plain = plan if math.isinf(junction_threshold) else junction_plan(*args, math.inf)
     copies = [own_copy(tr) for tr in trajs]
     trans = dfa.transitions
 
@@ -86,7 +85,9 @@ def _state_join(
                          for t, sym in enumerate(tr.symbols)])
         return rows
 
-    rows, plan.fallback_edges = with_fallback(step_rows(plan.valid), step_rows(plain.valid))
+    rows = step_rows(plan.valid)
+    if not math.isinf(junction_threshold):  # at inf the checked plan is the plain one
+        rows, plan.fallback_edges = with_fallback(rows, step_rows(junction_plan(*args, math.inf).valid))
     actions, segments = _kept_steps(copies, rows)
     order, edges = graph
     accepted = sorted({seg.episode for seg in segments})
