@@ -29,6 +29,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--from", dest="first", type=int, default=0)
     ap.add_argument("--to", dest="last", type=int, default=10**6)
+    ap.add_argument("--env_state", action="store_true",
+                    help="also print the observation's environment_state (object poses, flags) before each step")
     args = ap.parse_args()
 
     policy, pre, post = load_policy(args.policy_path)
@@ -58,12 +60,13 @@ def main() -> None:
         _, _, a_prt, lo, hi = (x[0].numpy() for x in rec["out"])
         w = rec.get("w")
         tcp = obs["agent_pos"][:3]
+        env_state = f" env={np.round(obs['environment_state'], 3)}" if args.env_state else ""
         obs, _, term, trunc, info = env.step(action)
         if args.first <= t <= args.last:
             wmax = "" if w is None else f" wmax={float(w[0].max()):.2f}"
             print(f"t{t:3d} {policy.current_states[0]:14s} ->{edges[e].target:14s} "
                   f"n={int(policy.controller.list_mask[e].sum()):4d} tcp={np.round(tcp, 3)} act={np.round(action, 2)} "
-                  f"prt={np.round(a_prt, 2)}{wmax} lo={np.round(lo, 2)} hi={np.round(hi, 2)} "
+                  f"prt={np.round(a_prt, 2)}{wmax}{env_state} lo={np.round(lo, 2)} hi={np.round(hi, 2)} "
                   f"{sorted(info['labels'])}")
         if term or trunc or info.get("is_success"):
             break

@@ -28,7 +28,7 @@ from .skeleton import Skeleton, SkeletonError
 def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: EntryLists = "own") -> dict[str, Tensor]:
     """Pad every edge's action list: actions ``[E, L, A]``, features ``[E, L, D]``, mask ``[E, L]``,
     source episodes ``[E, L]`` (-1 on padding), ranges ``[E, A]``, means ``[E, A]``, and the centroid
-    of each edge's symbol ``[E, D]``.
+    of each edge's base cluster ``[E, D]`` (``Alphabet.base_centroid``).
 
     An edge with an empty list (edges seen only in non-representative episodes) borrows the
     union of the lists of the edges with the same symbol, else of the edges leaving the same
@@ -67,7 +67,9 @@ def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: EntryLists
     episodes = np.full((n_e, n_l), -1, np.int64)
     cents = np.zeros((n_e, dim), np.float32)
     for i, (e, items) in enumerate(lists):
-        cent = np.asarray(alphabet.centroids[e.symbol], np.float32)
+        # The base cluster's centroid, also for a sub-cluster of a steered skeleton: the residual was trained
+        # on offsets from it, and a label split (c1 -> c1_1, c1_2) must not move the controller's input.
+        cent = np.asarray(alphabet.base_centroid(e.symbol), np.float32)
         cents[i] = cent
         for j, it in enumerate(items):
             acts[i, j] = it.action

@@ -25,7 +25,8 @@ class Alphabet:
 
     Attributes:
         symbols: symbol names, in a fixed order.
-        centroids: ``centroids[symbol]`` is the mean normalised feature of its members.
+        centroids: ``centroids[symbol]`` is the mean normalised feature of its members. A refined
+            alphabet also keeps the centroid of every cluster it split (its ``parents``' values).
         features: stored normalised features (rows), the 1-NN reference set.
         feature_symbols: the symbol of each stored feature row.
         mean, std: the feature normalisation, ``z = (x - mean) / std``, applied by ``normalize``.
@@ -180,6 +181,12 @@ class Alphabet:
         z = np.asarray(z, dtype=np.float32).reshape(-1, self.dim)
         d2 = (z * z).sum(1, keepdims=True) - 2 * z @ feats.T + (feats * feats).sum(1)[None, :]
         return [self.symbols[int(i)] for i in idx[d2.argmin(1)]]
+
+    def base_centroid(self, symbol: str) -> list[float]:
+        """The centroid of ``symbol``'s unrefined cluster (``base_symbol``), the one the controller was trained
+        on; a sub-cluster's own centroid when the alphabet does not keep its parent's (refined before they were
+        kept)."""
+        return self.centroids.get(self.base_symbol(symbol), self.centroids[symbol])
 
     def base_symbol(self, symbol: str) -> str:
         """The unrefined cluster a (sub-)symbol descends from."""

@@ -221,7 +221,9 @@ def _replace(seq: list[str], symbol: str, subs: list[str]) -> list[str]:
 
 def _refine_alphabet(alpha: Alphabet, symbol: str, subs: list[str], row_group: dict[int, int]) -> Alphabet:
     feature_symbols = [subs[row_group[i] - 1] if i in row_group else s for i, s in enumerate(alpha.feature_symbols)]
-    centroids = {k: list(v) for k, v in alpha.centroids.items() if k != symbol}
+    # The split cluster's own centroid stays: the frozen controller measures each frame's offset from
+    # the centroid of the cluster it was trained on (``Alphabet.base_symbol``), not from a sub-cluster's.
+    centroids = {k: list(v) for k, v in alpha.centroids.items()}
     feats = alpha.feature_array()
     for g, sub in enumerate(subs, start=1):
         idx = [r for r, gg in row_group.items() if gg == g]  # only the split cluster's rows

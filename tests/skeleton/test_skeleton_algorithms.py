@@ -520,7 +520,7 @@ def test_refine_by_label_splits_edges_trajectories_and_label_table() -> None:
     alpha = ref.alphabet
     assert alpha.symbols == ["r", "p_1", "p_2", "d"] and ref.pmm.alphabet == ["r", "p_1", "p_2", "d"]
     assert alpha.parents == {"p_1": "p", "p_2": "p"} and alpha.base_symbol("p_2") == "p"
-    assert "p" not in alpha.centroids
+    assert alpha.centroids["p"] == sk.alphabet.centroids["p"] and alpha.base_centroid("p_1") == alpha.centroids["p"]
     assert alpha.centroids["p_1"] == pytest.approx([0.0, 1.5])  # demo 0 frames 1, 2
     assert alpha.centroids["p_2"] == pytest.approx([1.0, 1.5])
     # Each p edge becomes one edge per sub-cluster with the same probability and action list.
@@ -539,6 +539,25 @@ def test_refine_by_label_splits_edges_trajectories_and_label_table() -> None:
     letters = ("r", "p_1", "p_2", "d")
     ev = DFA(letters, ((0, 1, 0, 0), (1, 1, 1, 1)), frozenset({1}), 0, "F p_1")
     assert replay(ref, ev).accepted == [0]
+
+
+def test_refined_edges_keep_the_controller_input_of_their_base_cluster() -> None:
+    # The frozen controller's residual reads phi(z) - phi(centroid of the active edge's cluster). A label
+    # split must hand it the centroid it was trained with, not the sub-cluster's: with the sub-cluster's,
+    # steered seq_push phi2 fell from 90% to 17.5% (BENCHMARKS.md, "A split cluster moved the controller's input").
+    from lerobot_restruct.controller import build_list_tensors
+
+    sk = _labelled()
+    sk.alphabet.centroids["p"] = [0.5, 1.5]
+    ref = refine_cluster(sk, "p", "red")
+    assert ref.alphabet.centroids["p_1"] != ref.alphabet.centroids["p"]
+    cents = build_list_tensors(ref, 16)["edge_centroid"].numpy()
+    for i, e in enumerate(ref.pmm.edges):
+        want = [0.5, 1.5] if e.symbol in ("p_1", "p_2") else sk.alphabet.centroids[e.symbol]
+        assert cents[i].tolist() == pytest.approx(want), e.key
+    # A twice-refined symbol goes back to the root cluster.
+    twice = refine_cluster(ref, "p_1", [1, 2])
+    assert twice.alphabet.base_centroid("p_1_1") == pytest.approx([0.5, 1.5])
 
 
 def test_refine_by_assignment_and_predicate() -> None:
