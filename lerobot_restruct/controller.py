@@ -134,8 +134,9 @@ class RestructController(nn.Module):
         feature_keys: the observation keys of the skeleton's features, concatenated in this order.
         image_keys: the camera inputs fed through the CNN (empty: none).
         image_channels: the cameras' channel count (with ``image_keys``).
-        feature_transform: the skeleton's relative / learned feature map from the raw keys
-            (``skeleton.extract.transform.feature_transform``), or ``None`` for plain state features.
+        feature_transform: the skeleton's relative / learned feature map from the raw keys, or its image
+            encoder from the camera tensor (``skeleton.extract.transform.feature_transform``), or ``None``
+            for plain state features.
         frame_edge: training dataset frame ``index`` -> active edge id (``-1``: unknown), or ``None`` when
             the controller is not built for training.
         frame_episode: frame ``index`` -> episode index (``-1``: unknown), with ``frame_edge``.
@@ -194,15 +195,19 @@ class RestructController(nn.Module):
     def features(self, batch: dict[str, Tensor]) -> Tensor:
         """The alphabet-normalised feature ``z`` ``[B, D]`` from the raw observations of ``batch``."""
         try:
-            parts = [batch[k].reshape(batch[k].shape[0], -1) for k in self.feature_keys]
+            values = [batch[k] for k in self.feature_keys]
         except KeyError as e:
             raise KeyError(
                 f"restruct needs the observation {e.args[0]!r} (its skeleton's features are {self.feature_keys}); "
                 f"the batch has {sorted(batch)}"
             ) from None
-        x = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
-        if self.feature_transform is not None:
-            x = self.feature_transform(x)
+        if getattr(self.feature_transform, "reads_images", False):  # an image skeleton: its one camera, unflattened
+            x = self.feature_transform(values[0])
+        else:
+            parts = [v.reshape(v.shape[0], -1) for v in values]
+            x = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+            if self.feature_transform is not None:
+                x = self.feature_transform(x)
         return (x.to(self.feature_mean.dtype) - self.feature_mean) / self.feature_std
 
     def context(self, batch: dict[str, Tensor]) -> Tensor | None:

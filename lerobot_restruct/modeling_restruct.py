@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812  (the usual torch alias)
+from lerobot.configs import FeatureType, NormalizationMode
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor, nn
@@ -34,6 +35,8 @@ if TYPE_CHECKING:  # annotations only: steering is an upper layer, imported lazi
     from .steering.options import SteerOptions
     from .steering.pipeline import SteerResult
 
+IMAGE_CHANNELS = 3  # an image skeleton's encoder reads RGB frames (skeleton/extract/transform.py)
+NORMALIZER_EPS = 1e-8  # LeRobot's NormalizerProcessorStep eps (the pre-processor's default)
 CONTROLLER_PREFIX = "controller."  # parameter names in model.safetensors; older checkpoints have none
 
 
@@ -44,6 +47,80 @@ def _add_controller_prefix(
     named ``state_encoder.0.weight``, ...) loads under the new names (``controller.state_encoder.0.weight``)."""
     for key in [k for k in state_dict if k.startswith(prefix) and not k.startswith(prefix + CONTROLLER_PREFIX)]:
         state_dict[prefix + CONTROLLER_PREFIX + key[len(prefix) :]] = state_dict.pop(key)
+
+
+def _check_image_skeleton_inputs(keys: list[str], inputs: dict[str, Any]) -> None:
+    """Refuse a policy config whose inputs lack the image skeleton's camera, or have it with other channels."""
+    if len(keys) != 1:
+        raise SkeletonError(
+            f"an image skeleton reads one camera, but this one names the feature keys {keys}; re-extract it "
+            "(`lerobot-restruct extract` with extraction.feature_type=image)"
+        )
+    if not inputs:
+        return
+    camera = keys[0]
+    feature = inputs.get(camera)
+    if feature is None or feature.type is not FeatureType.VISUAL:
+        cameras = sorted(k for k, f in inputs.items() if f.type is FeatureType.VISUAL)
+        raise SkeletonError(
+            f"the skeleton's features are computed from the camera {camera!r} (extraction.feature_type=image), but "
+            f"this policy has no such camera input (its cameras: {cameras or 'none'}; inputs: {sorted(inputs)}). "
+            f"Train on a dataset that records {camera!r} (`lerobot-restruct generate --pixels`), or use a skeleton "
+            "of state features (--policy.extraction.feature_type=state)"
+        )
+    if int(feature.shape[0]) != IMAGE_CHANNELS:
+        raise SkeletonError(
+            f"the camera {camera!r} has {int(feature.shape[0])} channels (shape {tuple(feature.shape)}), but the "
+            f"skeleton's image encoder was trained on RGB frames ({IMAGE_CHANNELS} channels); train on the dataset "
+            "the skeleton was extracted from, or extract the skeleton from this dataset"
+        )
+
+
+def _reads_images(transform: nn.Module | None) -> bool:
+    """Whether ``transform`` is an image skeleton's (``ImageFeatureTransform``: it reads the camera tensor)."""
+    return bool(getattr(transform, "reads_images", False))
+
+
+def _visual_mode(config: RestructConfig) -> NormalizationMode:
+    """How the pre-processor normalises camera frames (``normalization_mapping["VISUAL"]``)."""
+    return NormalizationMode(config.normalization_mapping.get(FeatureType.VISUAL.value, NormalizationMode.IDENTITY))
+
+
+def _pixels_unnormalised(config: RestructConfig) -> bool:
+    """Whether the pre-processor leaves camera frames as LeRobot gives them ([0, 1]): no statistics needed."""
+    return _visual_mode(config) == NormalizationMode.IDENTITY
+
+
+def pixel_unnormalisation(
+    config: RestructConfig, camera: str, dataset_stats: dict[str, dict[str, Any]] | None
+) -> tuple[Tensor, Tensor]:
+    """Per-channel ``(scale, shift)`` with ``x01 = x * scale + shift``: the inverse of what the pre-processor's
+    normaliser (LeRobot's ``NormalizerProcessorStep``, same statistics, same eps) does to ``camera``'s frames."""
+    mode = _visual_mode(config)
+    stats = (dataset_stats or {}).get(camera)
+    ones, zeros = torch.ones(IMAGE_CHANNELS), torch.zeros(IMAGE_CHANNELS)
+    if mode == NormalizationMode.IDENTITY or stats is None:  # the normaliser leaves a key without stats as is
+        return ones, zeros
+
+    def stat(name: str) -> Tensor:
+        if name not in stats:
+            raise SkeletonError(
+                f"the dataset's statistics of {camera!r} have no {name!r}, which {mode.value} normalisation needs; "
+                "recompute the dataset's stats or set --policy.normalization_mapping='{\"VISUAL\": \"IDENTITY\"}'"
+            )
+        return torch.as_tensor(np.asarray(stats[name]), dtype=torch.float32).reshape(-1).expand(IMAGE_CHANNELS)
+
+    if mode == NormalizationMode.MEAN_STD:  # (x - mean) / (std + eps)
+        return stat("std") + NORMALIZER_EPS, stat("mean").clone()
+    bounds = {NormalizationMode.MIN_MAX: ("min", "max"), NormalizationMode.QUANTILES: ("q01", "q99"),
+              NormalizationMode.QUANTILE10: ("q10", "q90")}
+    if mode not in bounds:
+        raise SkeletonError(f"restruct's image skeleton cannot undo the {mode.value} normalisation of {camera!r}; "
+                            "use MEAN_STD, MIN_MAX, QUANTILES, QUANTILE10 or IDENTITY for VISUAL")
+    low, high = (stat(name) for name in bounds[mode])
+    width = high - low
+    width = torch.where(width == 0, torch.full_like(width, NORMALIZER_EPS), width)  # 2 (x - low) / width - 1
+    return width / 2, low + width / 2
 
 
 class RestructPolicy(PreTrainedPolicy):
@@ -93,6 +170,9 @@ class RestructPolicy(PreTrainedPolicy):
         # steering does not parse back the JSON it just wrote).
         skeleton = resolve_skeleton(config, dataset_meta) if skeleton is None else skeleton
         transform = self._setup_skeleton(skeleton)
+        if _reads_images(transform) and (dataset_stats is not None or _pixels_unnormalised(config)):
+            # Else (a checkpoint, with_skeleton) the state dict brings the statistics.
+            transform.set_pixel_normalisation(*pixel_unnormalisation(config, self.feature_keys[0], dataset_stats))
 
         cfg = config
         image_keys = sorted(cfg.image_features) if cfg.use_images and cfg.input_features else []
@@ -131,10 +211,13 @@ class RestructPolicy(PreTrainedPolicy):
         alphabet = skeleton.alphabet
         keys = list(skeleton.feature_keys)
         inputs = self.config.input_features or {}
-        # Skeletons of relative / learned features recompute them from the raw keys (skeleton/extract/transform.py).
-        from .skeleton.extract.transform import feature_transform  # lazy, as above
+        # Skeletons of relative / learned / image features recompute them from the raw keys or the camera
+        # (skeleton/extract/transform.py).
+        from .skeleton.extract.transform import feature_transform  # lazy: the extraction package pulls sklearn
 
         transform = feature_transform(skeleton.meta)
+        if _reads_images(transform):
+            _check_image_skeleton_inputs(keys, inputs)
         if not keys:  # older skeletons: the state then env-state inputs, in that order
             keys = [k for k in (OBS_STATE, OBS_ENV_STATE) if k in inputs]
             if not keys:
@@ -151,15 +234,22 @@ class RestructPolicy(PreTrainedPolicy):
                     "the skeleton was extracted from a dataset with other observations"
                 )
             dim = sum(int(np.prod(inputs[k].shape)) for k in keys)
-            if transform is not None and dim != transform.in_dim:
+            if _reads_images(transform):
+                pass  # the camera was checked above; its features have the encoder's width
+            elif transform is not None and dim != transform.in_dim:
                 raise SkeletonError(
                     f"the inputs {keys} have {dim} dims in total but the skeleton's feature transform reads "
                     f"{transform.in_dim}"
                 )
-            if dim != alphabet.dim and transform is None:
+            elif dim != alphabet.dim and transform is None:
                 raise SkeletonError(
                     f"the inputs {keys} have {dim} dims in total but the skeleton's alphabet has {alphabet.dim}"
                 )
+        if _reads_images(transform) and transform.out_dim != alphabet.dim:
+            raise SkeletonError(
+                f"the skeleton's image encoder gives {transform.out_dim} features but its alphabet has {alphabet.dim}; "
+                "the skeleton is corrupt: re-extract it (`lerobot-restruct extract --feature-type image`)"
+            )
         self.feature_keys = keys
         self.feature_dim = alphabet.dim
         self.action_dim = skeleton.action_dim

@@ -19,7 +19,7 @@ import torch
 
 from .configuration_restruct import RestructConfig
 from .skeleton import Skeleton, SkeletonError, behaviour_signature
-from .skeleton.dataset import label_names, read_features, read_frames
+from .skeleton.dataset import label_names, read_camera_frames, read_features, read_frames
 from .skeleton.tracker import NO_EDGE, PMMTracker
 
 logger = logging.getLogger(__name__)
@@ -172,16 +172,21 @@ def frame_active_edges(
     """Global frame ``index`` -> active edge id, by replaying every episode (``NO_EDGE`` for unknown indices).
 
     With ``with_episodes``, also global frame ``index`` -> its episode index (-1 for unknown indices).
+    An image skeleton's features come from the dataset's camera frames through its stored encoder (the only
+    case that decodes frames).
     """
     keys = skeleton.feature_keys
-    frames = read_frames(root, keys)
-    index, episode, x = frames.index, frames.episode_index, frames.stacked(keys)
-    from .skeleton.extract.transform import feature_transform  # lazy: the extraction package pulls sklearn
+    if skeleton.meta.get("image_encoder") is not None:
+        index, episode, x = _image_features(skeleton, root)
+    else:  # no camera frame is decoded
+        frames = read_frames(root, keys)
+        index, episode, x = frames.index, frames.episode_index, frames.stacked(keys)
+        from .skeleton.extract.transform import feature_transform  # lazy: the extraction package pulls sklearn
 
-    transform = feature_transform(skeleton.meta)  # relative / learned features: computed from the raw keys
-    if transform is not None and x.shape[1] == transform.in_dim:
-        with torch.no_grad():
-            x = transform(torch.from_numpy(x)).numpy()
+        transform = feature_transform(skeleton.meta)  # relative / learned features: computed from the raw keys
+        if transform is not None and x.shape[1] == transform.in_dim:
+            with torch.no_grad():
+                x = transform(torch.from_numpy(x)).numpy()
     if x.shape[1] != skeleton.alphabet.dim:
         raise SkeletonError(
             f"the dataset's {keys} have {x.shape[1]} dims but the skeleton's alphabet has {skeleton.alphabet.dim}; "
@@ -197,6 +202,33 @@ def frame_active_edges(
     episodes = np.full(len(table), -1, dtype=np.int64)
     episodes[index] = episode
     return table, episodes
+
+
+def _image_features(skeleton: Skeleton, root: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(index, episode_index, raw features)`` of every frame of an image skeleton's dataset: its camera decoded
+    as extraction decodes it (``read_camera_frames``) and encoded by the skeleton's stored ``ImageFeaturizer``."""
+    from .skeleton.extract.image_encoder import load_image_featurizer  # lazy: the extraction package pulls sklearn
+
+    (camera,) = skeleton.feature_keys
+    spec = read_features(root).get(camera)
+    if spec is None or spec.get("dtype") not in ("image", "video"):
+        raise SkeletonError(
+            f"the skeleton's features are computed from the camera {camera!r}, which the dataset at {root} does not "
+            "record; train on the dataset the skeleton was extracted from (or one generated with --pixels)"
+        )
+    video = spec["dtype"] == "video"
+    frames = read_frames(root, ["timestamp"] if video else [], raw_keys=[] if video else [camera])
+    featurize = load_image_featurizer(skeleton.meta["image_encoder"])
+    parts = []
+    bounds = np.flatnonzero(np.diff(frames.episode_index)) + 1
+    for rows in np.split(np.arange(len(frames.index)), bounds):  # one episode's frames in memory at a time
+        images = read_camera_frames(
+            root, camera, spec["dtype"], frames.episode_index[rows],
+            timestamps=frames.columns["timestamp"].reshape(-1)[rows] if video else None,
+            cells=None if video else [frames.columns[camera][r] for r in rows.tolist()],
+        )
+        parts.append(featurize(images))
+    return frames.index, frames.episode_index, np.concatenate(parts)
 
 
 def episode_behaviour_groups(

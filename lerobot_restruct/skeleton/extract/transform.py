@@ -3,7 +3,9 @@
 A skeleton extracted with ``feature_type="relative"`` or ``"learned"`` records how to recompute its
 features in ``meta`` (``"feature_map"``, ``"state_encoder"``); the policy applies this module to the
 concatenated ``feature_keys`` before the alphabet's z-score, so tracking and the controller see at
-inference exactly what extraction clustered. ``"state"`` skeletons have neither key: no transform.
+inference exactly what extraction clustered. ``"image"`` skeletons keep their conv encoder and PCA in
+``meta["image_encoder"]``: ``ImageFeatureTransform`` maps the camera tensor the policy gets to the same
+features. ``"state"`` skeletons have none of these keys: no transform.
 """
 
 from __future__ import annotations
@@ -12,9 +14,14 @@ from typing import Any
 
 import torch
 from torch import nn
+from torch.nn import functional as F  # noqa: N812  (the usual torch alias)
 
+from ..pmm import SkeletonError
 from .features import RelativeFeatureMap
+from .image_encoder import load_image_featurizer
 from .learned_encoder import load_state_featurizer
+
+IMAGE_CHANNELS = 3  # the image encoder reads RGB frames
 
 
 class FeatureTransform(nn.Module):
@@ -71,8 +78,70 @@ class FeatureTransform(nn.Module):
         return x
 
 
-def feature_transform(meta: dict[str, Any]) -> FeatureTransform | None:
+class ImageFeatureTransform(nn.Module):
+    """``images (B, 3, H, W)`` as the policy gets them -> the image skeleton's raw features ``(B, out_dim)``.
+
+    Extraction encoded ``uint8 / 255`` frames, area-resized to the encoder's size (``image_encoder.preprocess``);
+    the policy gets them normalised by its pre-processor (``x01 = x * pixel_scale + pixel_shift`` undoes it,
+    per channel: ``set_pixel_normalisation``), then the same resize, the stored encoder and the stored PCA.
+    """
+
+    reads_images = True  # the controller passes the camera tensor itself, not the flattened inputs
+
+    def __init__(self, encoder_state: dict[str, Any]) -> None:
+        super().__init__()
+        featurizer = load_image_featurizer(encoder_state)
+        # Not a submodule, as FeatureTransform's encoder: the skeleton is the single source of its weights.
+        self.__dict__["encoder"] = featurizer.encoder.requires_grad_(False)
+        self.image_size = int(featurizer.encoder.image_size)
+        self.with_pca = featurizer.pca_components is not None
+        if self.with_pca:
+            self.register_buffer("pca_mean", torch.tensor(featurizer.pca_mean, dtype=torch.float32), False)
+            self.register_buffer("pca_components", torch.tensor(featurizer.pca_components, dtype=torch.float32),
+                                 False)
+        self.out_dim = len(featurizer.pca_components) if self.with_pca else int(featurizer.encoder.latent_dim)
+        # Persistent: the pre-processor's image statistics are not in the skeleton; the checkpoint keeps them.
+        # NaN until set_pixel_normalisation (or a checkpoint's state dict) gives them.
+        self.register_buffer("pixel_scale", torch.full((IMAGE_CHANNELS,), float("nan")))
+        self.register_buffer("pixel_shift", torch.full((IMAGE_CHANNELS,), float("nan")))
+
+    def set_pixel_normalisation(self, scale: torch.Tensor, shift: torch.Tensor) -> None:
+        """Per-channel ``(3,)`` affine map from the pre-processor's normalised pixels back to ``[0, 1]``."""
+        with torch.no_grad():
+            self.pixel_scale.copy_(torch.as_tensor(scale, dtype=torch.float32).reshape(IMAGE_CHANNELS))
+            self.pixel_shift.copy_(torch.as_tensor(shift, dtype=torch.float32).reshape(IMAGE_CHANNELS))
+
+    def _apply(self, fn: Any, recurse: bool = True) -> ImageFeatureTransform:
+        super()._apply(fn, recurse)
+        self.encoder._apply(fn)
+        return self
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        if images.dim() != 4 or images.shape[1] != IMAGE_CHANNELS:
+            raise SkeletonError(
+                f"the image skeleton's encoder reads RGB frames [batch, 3, height, width], got a camera tensor of "
+                f"shape {tuple(images.shape)}; feed the camera the skeleton was extracted from"
+            )
+        if bool(torch.isnan(self.pixel_scale).any()):
+            raise SkeletonError(
+                "the image skeleton's features need the pre-processor's image statistics, which this policy was "
+                "built without; build it with the training dataset's stats (make_policy(cfg, ds_meta=...)) or load "
+                "a trained checkpoint (RestructPolicy.from_pretrained)"
+            )
+        x = images.float() * self.pixel_scale[:, None, None] + self.pixel_shift[:, None, None]
+        if x.shape[-2:] != (self.image_size, self.image_size):
+            x = F.interpolate(x, size=(self.image_size, self.image_size), mode="area")
+        self.encoder.eval()
+        z = self.encoder(x)
+        if self.with_pca:
+            z = (z - self.pca_mean) @ self.pca_components.T
+        return z
+
+
+def feature_transform(meta: dict[str, Any]) -> FeatureTransform | ImageFeatureTransform | None:
     """The transform a skeleton's ``meta`` records, or ``None`` for raw-state features."""
+    if meta.get("image_encoder") is not None:
+        return ImageFeatureTransform(meta["image_encoder"])
     fmap = meta.get("feature_map")
     enc = meta.get("state_encoder")
     if fmap is None and enc is None:
