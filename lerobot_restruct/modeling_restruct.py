@@ -248,7 +248,7 @@ class RestructPolicy(PreTrainedPolicy):
         if _reads_images(transform) and transform.out_dim != alphabet.dim:
             raise SkeletonError(
                 f"the skeleton's image encoder gives {transform.out_dim} features but its alphabet has {alphabet.dim}; "
-                "the skeleton is corrupt: re-extract it (`lerobot-restruct extract --feature-type image`)"
+                "the skeleton is corrupt: re-extract it (`lerobot-restruct extract --extraction.feature_type=image`)"
             )
         self.feature_keys = keys
         self.feature_dim = alphabet.dim

@@ -19,6 +19,7 @@ from lerobot_restruct.configuration_restruct import RestructConfig
 from lerobot_restruct.modeling_restruct import RestructPolicy
 from lerobot_restruct.policy_skeleton import frame_active_edges
 from lerobot_restruct.skeleton import Skeleton, SkeletonError
+from lerobot_restruct.skeleton.dataset import read_frames
 from lerobot_restruct.skeleton.extract.config import ExtractionConfig, ImageConfig, RNNConfig
 from lerobot_restruct.skeleton.extract.dataset import extract_from_dataset
 from lerobot_restruct.skeleton.tracker import PMMTracker
@@ -35,18 +36,17 @@ PLACES = {"a": (2, 2), "b": (2, 18), "c": (18, 2), "d": (18, 18)}
 FAST = {"rnn": RNNConfig(epochs=2, steps_per_epoch=8), "seed": 0}
 
 
-@pytest.fixture(scope="module")
-def image_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """6 two-branch demonstrations whose camera shows each frame's symbol as a coloured square (PNG in parquet)."""
-    root = tmp_path_factory.mktemp("img") / "ds"
+def _write_dataset(root: Path, video: bool = False) -> Path:
+    """6 two-branch demonstrations whose camera shows each frame's symbol as a coloured square."""
     ds = LeRobotDataset.create(
         "local/img",
         fps=10,
         root=root,
-        use_videos=False,
+        use_videos=video,
         features={
             "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": None},
-            "observation.image": {"dtype": "image", "shape": (SIDE, SIDE, 3), "names": ["height", "width", "channels"]},
+            "observation.image": {"dtype": "video" if video else "image", "shape": (SIDE, SIDE, 3),
+                                  "names": ["height", "width", "channels"]},
             "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
         },
     )
@@ -65,9 +65,18 @@ def image_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
+def image_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The camera stored as PNG in the parquet files."""
+    return _write_dataset(tmp_path_factory.mktemp("img") / "ds")
+
+
+def _image_extraction() -> ExtractionConfig:
+    return ExtractionConfig(feature_type="image", image=ImageConfig(size=ENCODER_SIDE, epochs=3, pca_dims=6), **FAST)
+
+
+@pytest.fixture(scope="module")
 def image_skeleton(image_dataset: Path) -> Skeleton:
-    cfg = ExtractionConfig(feature_type="image", image=ImageConfig(size=ENCODER_SIDE, epochs=3, pca_dims=6), **FAST)
-    return extract_from_dataset(image_dataset, config=cfg, progress=False)
+    return extract_from_dataset(image_dataset, config=_image_extraction(), progress=False)
 
 
 def _config(skeleton: Skeleton, image_shape: tuple[int, ...] | None = (3, SIDE, SIDE)) -> RestructConfig:
@@ -151,6 +160,19 @@ def test_policy_features_reproduce_the_extracted_ones(image_dataset: Path, image
         # Training's active edges (the dataset's frames through the stored encoder) are the replay of these features.
         np.testing.assert_array_equal(policy.controller.frame_edge[index[rows]].numpy(),
                                       tracker.track(np.asarray(traj.features, np.float32)))
+
+
+def test_training_edges_of_a_video_dataset_decode_its_frames_as_extraction(tmp_path: Path) -> None:
+    root = _write_dataset(tmp_path / "video", video=True)
+    sk = extract_from_dataset(root, config=_image_extraction(), progress=False)
+    edges = frame_active_edges(sk, PMMTracker(sk), root)
+    tracker = PMMTracker(sk)
+    frames = read_frames(root, [])
+    index = {(int(e), int(f)): int(i) for i, e, f in zip(frames.index, frames.episode_index, frames.frame_index,
+                                                         strict=True)}
+    for traj in sk.trajectories:
+        rows = [index[(traj.episode, f)] for f in traj.frames]
+        np.testing.assert_array_equal(edges[rows], tracker.track(np.asarray(traj.features, np.float32)))
 
 
 def test_round_trip_and_select_action_at_another_resolution(
