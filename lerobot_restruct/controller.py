@@ -201,8 +201,8 @@ class RestructController(nn.Module):
                 f"restruct needs the observation {e.args[0]!r} (its skeleton's features are {self.feature_keys}); "
                 f"the batch has {sorted(batch)}"
             ) from None
-        if getattr(self.feature_transform, "reads_images", False):  # an image skeleton: its one camera, unflattened
-            x = self.feature_transform(values[0])
+        if getattr(self.feature_transform, "reads_images", False):  # an image skeleton: its camera, unflattened
+            x = self.feature_transform(*values)  # (and the joined observation.state, extraction.image.with_state)
         else:
             parts = [v.reshape(v.shape[0], -1) for v in values]
             x = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)

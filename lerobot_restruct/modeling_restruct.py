@@ -49,15 +49,33 @@ def _add_controller_prefix(
         state_dict[prefix + CONTROLLER_PREFIX + key[len(prefix) :]] = state_dict.pop(key)
 
 
-def _check_image_skeleton_inputs(keys: list[str], inputs: dict[str, Any]) -> None:
-    """Refuse a policy config whose inputs lack the image skeleton's camera, or have it with other channels."""
-    if len(keys) != 1:
+def _check_image_skeleton_inputs(
+    keys: list[str], inputs: dict[str, Any], joined_key: str | None = None, joined_dim: int = 0
+) -> None:
+    """Refuse a policy config whose inputs lack the image skeleton's camera, or have it with other channels, or
+    lack the state it joins (``extraction.image.with_state``), or have that state with another width."""
+    expected = 1 if joined_key is None else 2
+    if len(keys) != expected or (joined_key is not None and keys[1] != joined_key):
+        joined = "" if joined_key is None else f" joined with {joined_key!r}"
         raise SkeletonError(
-            f"an image skeleton reads one camera, but this one names the feature keys {keys}; re-extract it "
-            "(`lerobot-restruct extract` with extraction.feature_type=image)"
+            f"an image skeleton reads one camera{joined}, but this one names the feature keys {keys}; re-extract "
+            "it (`lerobot-restruct extract` with extraction.feature_type=image)"
         )
     if not inputs:
         return
+    if joined_key is not None:
+        state = inputs.get(joined_key)
+        if state is None:
+            raise SkeletonError(
+                f"the skeleton's features join the camera's with {joined_key!r} (extraction.image.with_state=true), "
+                f"but this policy has no {joined_key!r} input (its inputs: {sorted(inputs)}). Train on a dataset "
+                f"that records {joined_key!r}, or extract the skeleton with extraction.image.with_state=false"
+            )
+        if int(np.prod(state.shape)) != joined_dim:
+            raise SkeletonError(
+                f"the skeleton joins {joined_key!r} of {joined_dim} dims, but this policy's {joined_key!r} has shape "
+                f"{tuple(state.shape)}; the skeleton was extracted from another dataset: re-extract it from this one"
+            )
     camera = keys[0]
     feature = inputs.get(camera)
     if feature is None or feature.type is not FeatureType.VISUAL:
@@ -217,7 +235,7 @@ class RestructPolicy(PreTrainedPolicy):
 
         transform = feature_transform(skeleton.meta)
         if _reads_images(transform):
-            _check_image_skeleton_inputs(keys, inputs)
+            _check_image_skeleton_inputs(keys, inputs, transform.joined_key, transform.joined_dim)
         if not keys:  # older skeletons: the state then env-state inputs, in that order
             keys = [k for k in (OBS_STATE, OBS_ENV_STATE) if k in inputs]
             if not keys:

@@ -206,10 +206,11 @@ def frame_active_edges(
 
 def _image_features(skeleton: Skeleton, root: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(index, episode_index, raw features)`` of every frame of an image skeleton's dataset: its camera decoded
-    as extraction decodes it (``read_camera_frames``) and encoded by the skeleton's stored ``ImageFeaturizer``."""
+    as extraction decodes it (``read_camera_frames``) and encoded by the skeleton's stored ``ImageFeaturizer``,
+    then the joined ``observation.state`` columns of ``extraction.image.with_state`` (as extraction joins them)."""
     from .skeleton.extract.image_encoder import load_image_featurizer  # lazy: the extraction package pulls sklearn
 
-    (camera,) = skeleton.feature_keys
+    camera, *joined = skeleton.feature_keys  # joined: the observation.state of extraction.image.with_state
     spec = read_features(root).get(camera)
     if spec is None or spec.get("dtype") not in ("image", "video"):
         raise SkeletonError(
@@ -217,7 +218,8 @@ def _image_features(skeleton: Skeleton, root: str | Path) -> tuple[np.ndarray, n
             "record; train on the dataset the skeleton was extracted from (or one generated with --pixels)"
         )
     video = spec["dtype"] == "video"
-    frames = read_frames(root, ["timestamp"] if video else [], raw_keys=[] if video else [camera])
+    frames = read_frames(root, ["timestamp", *joined] if video else joined, raw_keys=[] if video else [camera])
+    state = frames.stacked(joined)  # (N, 0) without a joined state
     featurize = load_image_featurizer(skeleton.meta["image_encoder"])
     parts = []
     bounds = np.flatnonzero(np.diff(frames.episode_index)) + 1
@@ -227,7 +229,7 @@ def _image_features(skeleton: Skeleton, root: str | Path) -> tuple[np.ndarray, n
             timestamps=frames.columns["timestamp"].reshape(-1)[rows] if video else None,
             cells=None if video else [frames.columns[camera][r] for r in rows.tolist()],
         )
-        parts.append(featurize(images))
+        parts.append(np.concatenate([featurize(images), state[rows]], axis=1))
     return frames.index, frames.episode_index, np.concatenate(parts)
 
 

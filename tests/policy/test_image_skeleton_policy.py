@@ -70,8 +70,9 @@ def image_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _write_dataset(tmp_path_factory.mktemp("img") / "ds")
 
 
-def _image_extraction() -> ExtractionConfig:
-    return ExtractionConfig(feature_type="image", image=ImageConfig(size=ENCODER_SIDE, epochs=3, pca_dims=6), **FAST)
+def _image_extraction(with_state: bool = False) -> ExtractionConfig:
+    image = ImageConfig(size=ENCODER_SIDE, epochs=3, pca_dims=6, with_state=with_state)
+    return ExtractionConfig(feature_type="image", image=image, **FAST)
 
 
 @pytest.fixture(scope="module")
@@ -79,8 +80,16 @@ def image_skeleton(image_dataset: Path) -> Skeleton:
     return extract_from_dataset(image_dataset, config=_image_extraction(), progress=False)
 
 
-def _config(skeleton: Skeleton, image_shape: tuple[int, ...] | None = (3, SIDE, SIDE)) -> RestructConfig:
-    inputs = {"observation.state": PolicyFeature(FeatureType.STATE, (STATE_DIM,))}
+@pytest.fixture(scope="module")
+def image_state_skeleton(image_dataset: Path) -> Skeleton:
+    """The camera's features joined with observation.state (extraction.image.with_state)."""
+    return extract_from_dataset(image_dataset, config=_image_extraction(with_state=True), progress=False)
+
+
+def _config(
+    skeleton: Skeleton, image_shape: tuple[int, ...] | None = (3, SIDE, SIDE), state_dim: int | None = STATE_DIM
+) -> RestructConfig:
+    inputs = {} if state_dim is None else {"observation.state": PolicyFeature(FeatureType.STATE, (state_dim,))}
     if image_shape is not None:
         inputs["observation.image"] = PolicyFeature(FeatureType.VISUAL, image_shape)
     return RestructConfig(
@@ -160,6 +169,43 @@ def test_policy_features_reproduce_the_extracted_ones(image_dataset: Path, image
         # Training's active edges (the dataset's frames through the stored encoder) are the replay of these features.
         np.testing.assert_array_equal(policy.controller.frame_edge[index[rows]].numpy(),
                                       tracker.track(np.asarray(traj.features, np.float32)))
+
+
+def test_policy_features_joined_with_the_state_reproduce_the_extracted_ones(
+    image_dataset: Path, image_skeleton: Skeleton, image_state_skeleton: Skeleton
+) -> None:
+    sk = image_state_skeleton
+    assert sk.feature_keys == ["observation.image", "observation.state"]  # in the order they are concatenated
+    assert sk.alphabet.dim == 6 + STATE_DIM
+    policy, pre = _trained_policy(image_dataset, sk)
+    policy.eval()
+    assert policy.controller.feature_transform.out_dim == 6 + STATE_DIM
+    raw, batch = _all_frames(image_dataset, pre)
+    with torch.no_grad():
+        z = policy.controller.features(batch).numpy()
+    # The joined columns are the robot state itself, z-scored by the alphabet (the pre-processor leaves it raw).
+    mean, std = np.asarray(sk.alphabet.mean[6:], np.float32), np.asarray(sk.alphabet.std[6:], np.float32)
+    np.testing.assert_allclose(z[:, 6:], (raw["observation.state"].numpy() - mean) / std, rtol=1e-5, atol=1e-5)
+    row = {(int(e), int(f)): i for i, (e, f) in enumerate(zip(raw["episode_index"], raw["frame_index"], strict=True))}
+    index = raw["index"].numpy()
+    tracker = PMMTracker(sk)
+    assert sk.trajectories
+    for traj in sk.trajectories:
+        rows = [row[(traj.episode, f)] for f in traj.frames]
+        np.testing.assert_allclose(z[rows], np.asarray(traj.features), atol=1e-4)
+        np.testing.assert_array_equal(policy.controller.frame_edge[index[rows]].numpy(),
+                                      tracker.track(np.asarray(traj.features, np.float32)))
+    # with_state=false is the camera alone (the image features are the same encoder's: same seed, same frames).
+    assert image_skeleton.feature_keys == ["observation.image"] and image_skeleton.alphabet.dim == 6
+    assert "joined_state" not in image_skeleton.meta["image_encoder"]
+
+
+def test_a_state_joined_skeleton_without_the_state_input_is_refused(image_state_skeleton: Skeleton) -> None:
+    with pytest.raises(SkeletonError, match=r"join the camera's with 'observation.state'.*no 'observation.state' "
+                                            r"input.*with_state=false"):
+        RestructPolicy(_config(image_state_skeleton, state_dim=None))
+    with pytest.raises(SkeletonError, match=r"joins 'observation.state' of 4 dims.*shape \(3,\)"):
+        RestructPolicy(_config(image_state_skeleton, state_dim=3))
 
 
 def test_training_edges_of_a_video_dataset_decode_its_frames_as_extraction(tmp_path: Path) -> None:

@@ -166,6 +166,9 @@ class ImageConfig:
     batch_size: int = 64  # frames per optimiser step
     lr: float = 1e-3  # Adam learning rate
     pca_dims: int = 10  # PCA of the bottleneck to this many dims (0 = none)
+    # Join the proprioception: the features are [image features, observation.state] (the robot's own state, never
+    # observation.environment_state); the skeleton's feature_keys name both, in that order.
+    with_state: bool = False
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first setting out of its range."""
@@ -274,8 +277,9 @@ class ExtractionConfig(_OldFlatKeys):
     """Settings of ENAP-style skeleton extraction: features, then one group per stage."""
 
     # "state": z-scored observation.state + observation.environment_state; "image": a conv autoencoder's
-    # bottleneck; "relative": object-relative coordinates (the dataset's meta/restruct_features.json); "learned":
-    # an MLP embedding trained on the demonstrations (input: encoder.input).
+    # bottleneck (joined with observation.state when image.with_state); "relative": object-relative coordinates
+    # (the dataset's meta/restruct_features.json); "learned": an MLP embedding trained on the demonstrations
+    # (input: encoder.input).
     feature_type: FeatureType = "state"
     std_floor: float = 1e-6  # smallest per-dimension std of the z-score (> 0)
     # Comma-separated observation keys of the state feature; empty: observation.state and environment_state.
@@ -313,6 +317,11 @@ class ExtractionConfig(_OldFlatKeys):
         for group in _GROUPS:
             getattr(self, group).validate()
         _check_ranges(self, "extraction", at_least_one=("num_threads",), positive=("std_floor",))
+        if self.image.with_state and self.feature_type != "image":
+            raise ValueError(
+                f"extraction.image.with_state joins observation.state to image features, but feature_type is "
+                f"{self.feature_type!r}; set extraction.feature_type=image or drop extraction.image.with_state"
+            )
         if self.reads_feature_map() and self.state_keys:
             raise ValueError(
                 "extraction.state_keys must be empty with feature_type='relative': the dataset's relative-feature "

@@ -23,6 +23,7 @@ from .lstar import ExtractedMachine, extract_machine
 from .rnn import RNNResult, train_history_rnn
 
 DEFAULT_FEATURE_KEYS = list(DEFAULT_STATE_KEYS)
+OBS_STATE_KEY = DEFAULT_STATE_KEYS[0]  # the robot's proprioception, which extraction.image.with_state joins
 
 
 @dataclass
@@ -83,6 +84,18 @@ def _check_episodes(episodes: Sequence[EpisodeArrays]) -> None:
         raise SkeletonError("some episodes have labels and some do not; give labels for all or none")
 
 
+def _joined_state(episodes: Sequence[EpisodeArrays]) -> np.ndarray:
+    """The ``observation.state`` columns of all ``episodes``' observations, float32 ``(N, d)``, for ``with_state``."""
+    lacking = [ep.episode_index for ep in episodes if OBS_STATE_KEY not in ep.feature_keys]
+    if lacking:
+        raise SkeletonError(
+            f"extraction.image.with_state joins {OBS_STATE_KEY!r}, but episodes {lacking[:5]} do not hold it (their "
+            f"observations are {list(episodes[0].feature_keys) or 'unnamed'}); read them with observation.state "
+            "(EpisodeArrays.feature_keys / extraction.state_keys) or set extraction.image.with_state=false"
+        )
+    return np.concatenate([ep.feature(OBS_STATE_KEY) for ep in episodes]).astype(np.float32)
+
+
 def _scale_actions(actions: Sequence[np.ndarray], mode: str) -> list[np.ndarray]:
     """Actions in the space of the action tolerance (``maxabs``: each dim divided by its max magnitude)."""
     if mode == "none":
@@ -131,6 +144,13 @@ def extract(
 
         raw, image_state = encode_episodes(episodes, config, progress=progress)
         keys = ["observation.image"] if feature_keys is None else list(feature_keys)
+        if config.image.with_state:
+            # Proprioception only (a real robot has no object poses): the policy's ImageFeatureTransform joins
+            # the same columns, in this order, after the camera's features.
+            state = _joined_state(episodes)
+            raw = np.concatenate([raw, state], axis=1)
+            image_state = {**image_state, "joined_state": {"key": OBS_STATE_KEY, "dim": int(state.shape[1])}}
+            keys = [*keys[:1], OBS_STATE_KEY]
     elif config.feature_type in ("relative", "learned"):
         raw, feature_meta = _state_features(episodes, config, feature_map, progress)
         keys = list(DEFAULT_FEATURE_KEYS if feature_keys is None else feature_keys)

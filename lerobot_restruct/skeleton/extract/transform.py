@@ -84,6 +84,9 @@ class ImageFeatureTransform(nn.Module):
     Extraction encoded ``uint8 / 255`` frames, area-resized to the encoder's size (``image_encoder.preprocess``);
     the policy gets them normalised by its pre-processor (``x01 = x * pixel_scale + pixel_shift`` undoes it,
     per channel: ``set_pixel_normalisation``), then the same resize, the stored encoder and the stored PCA.
+    A skeleton extracted with ``extraction.image.with_state`` records ``encoder_state["joined_state"]``
+    (``{"key": "observation.state", "dim": d}``): ``forward(images, state)`` then appends the raw ``(B, d)``
+    state to the image features, as extraction did (the policy's pre-processor leaves the state unnormalised).
     """
 
     reads_images = True  # the controller passes the camera tensor itself, not the flattened inputs
@@ -99,7 +102,11 @@ class ImageFeatureTransform(nn.Module):
             self.register_buffer("pca_mean", torch.tensor(featurizer.pca_mean, dtype=torch.float32), False)
             self.register_buffer("pca_components", torch.tensor(featurizer.pca_components, dtype=torch.float32),
                                  False)
-        self.out_dim = len(featurizer.pca_components) if self.with_pca else int(featurizer.encoder.latent_dim)
+        self.image_dim = len(featurizer.pca_components) if self.with_pca else int(featurizer.encoder.latent_dim)
+        joined = encoder_state.get("joined_state")
+        self.joined_key: str | None = None if joined is None else str(joined["key"])
+        self.joined_dim = 0 if joined is None else int(joined["dim"])
+        self.out_dim = self.image_dim + self.joined_dim
         # Persistent: the pre-processor's image statistics are not in the skeleton; the checkpoint keeps them.
         # NaN until set_pixel_normalisation (or a checkpoint's state dict) gives them.
         self.register_buffer("pixel_scale", torch.full((IMAGE_CHANNELS,), float("nan")))
@@ -116,7 +123,14 @@ class ImageFeatureTransform(nn.Module):
         self.encoder._apply(fn)
         return self
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
+    def forward(self, images: torch.Tensor, *states: torch.Tensor) -> torch.Tensor:
+        """``images (B, 3, H, W)``, plus the joined ``(B, d)`` state when the skeleton has one -> ``(B, out_dim)``."""
+        if len(states) != (self.joined_key is not None):
+            raise SkeletonError(
+                f"the image skeleton's features are the camera's"
+                f"{f' joined with {self.joined_key!r} ({self.joined_dim} dims)' if self.joined_key else ''}, but "
+                f"the transform got {len(states)} state tensor(s); pass the tensors of the skeleton's feature_keys"
+            )
         if images.dim() != 4 or images.shape[1] != IMAGE_CHANNELS:
             raise SkeletonError(
                 f"the image skeleton's encoder reads RGB frames [batch, 3, height, width], got a camera tensor of "
@@ -135,7 +149,16 @@ class ImageFeatureTransform(nn.Module):
         z = self.encoder(x)
         if self.with_pca:
             z = (z - self.pca_mean) @ self.pca_components.T
-        return z
+        if not states:
+            return z
+        state = states[0].reshape(states[0].shape[0], -1).to(z.dtype)
+        if state.shape != (z.shape[0], self.joined_dim):
+            raise SkeletonError(
+                f"the image skeleton joins {self.joined_key!r} of {self.joined_dim} dims per frame, got a tensor of "
+                f"shape {tuple(states[0].shape)} for {z.shape[0]} frames; feed the robot state the skeleton was "
+                "extracted with"
+            )
+        return torch.cat([z, state], dim=1)
 
 
 def feature_transform(meta: dict[str, Any]) -> FeatureTransform | ImageFeatureTransform | None:
