@@ -89,16 +89,24 @@ def state_batch(skeleton: Skeleton, symbols: list[str]) -> dict[str, torch.Tenso
     return {"observation.state": torch.from_numpy(np.stack([raw_obs(skeleton, s) for s in symbols]))}
 
 
-def tiny_config(skeleton: Skeleton, state_dim: int, action_dim: int, env_dim: int = 0) -> RestructConfig:
-    """A small CPU RestructConfig on ``skeleton``: ``observation.state``, plus ``observation.environment_state``
-    when ``env_dim`` is not 0."""
+def tiny_config(
+    skeleton: Skeleton, state_dim: int | None, action_dim: int, env_dim: int = 0,
+    image_shape: tuple[int, ...] | None = None,
+) -> RestructConfig:
+    """A small CPU RestructConfig on ``skeleton``: ``observation.state`` (none when ``state_dim`` is ``None``), plus
+    ``observation.environment_state`` when ``env_dim`` is not 0, plus an ``observation.image`` camera of
+    ``image_shape`` (C, H, W) with a tiny CNN when given."""
     from lerobot.configs import FeatureType, PolicyFeature
 
     from lerobot_restruct.configuration_restruct import RestructConfig
 
-    inputs = {"observation.state": PolicyFeature(FeatureType.STATE, (state_dim,))}
+    inputs = {} if state_dim is None else {"observation.state": PolicyFeature(FeatureType.STATE, (state_dim,))}
     if env_dim:
         inputs["observation.environment_state"] = PolicyFeature(FeatureType.ENV, (env_dim,))
+    cnn = {}
+    if image_shape is not None:
+        inputs["observation.image"] = PolicyFeature(FeatureType.VISUAL, image_shape)
+        cnn = {"image_channels": [4, 8], "image_embed_dim": 8}
     return RestructConfig(
         skeleton=skeleton.to_json(),
         device="cpu",
@@ -108,6 +116,7 @@ def tiny_config(skeleton: Skeleton, state_dim: int, action_dim: int, env_dim: in
         embed_dim=8,
         residual_hidden_dims=[16],
         attention_dim=8,
+        **cnn,
     )
 
 

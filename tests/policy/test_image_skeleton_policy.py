@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 from lerobot.policies.factory import make_pre_post_processors
 from lerobot.processor import PolicyProcessorPipeline
+from policy_helpers import tiny_config
 from safetensors import safe_open
 
 import lerobot_restruct.policy_skeleton as policy_skeleton
@@ -89,21 +89,7 @@ def image_state_skeleton(image_dataset: Path) -> Skeleton:
 def _config(
     skeleton: Skeleton, image_shape: tuple[int, ...] | None = (3, SIDE, SIDE), state_dim: int | None = STATE_DIM
 ) -> RestructConfig:
-    inputs = {} if state_dim is None else {"observation.state": PolicyFeature(FeatureType.STATE, (state_dim,))}
-    if image_shape is not None:
-        inputs["observation.image"] = PolicyFeature(FeatureType.VISUAL, image_shape)
-    return RestructConfig(
-        skeleton=skeleton.to_json(),
-        device="cpu",
-        input_features=inputs,
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))},
-        encoder_hidden_dims=[16],
-        embed_dim=8,
-        residual_hidden_dims=[16],
-        attention_dim=8,
-        image_channels=[4, 8],
-        image_embed_dim=8,
-    )
+    return tiny_config(skeleton, state_dim, ACTION_DIM, image_shape=image_shape)
 
 
 def _trained_policy(root: Path, skeleton: Skeleton) -> tuple[RestructPolicy, PolicyProcessorPipeline]:
@@ -153,22 +139,27 @@ def test_an_image_skeleton_policy_trains(image_dataset: Path, image_skeleton: Sk
         torch.testing.assert_close(v, before[k], rtol=0, atol=0)
 
 
+def _assert_matches_extraction(policy: RestructPolicy, sk: Skeleton, raw: dict, z: np.ndarray) -> None:
+    """The policy's features ``z`` of the dataset frames ``raw`` equal each stored trajectory's (to 1e-4), and
+    training's active edges (the frames through the stored encoder) are the tracker's replay of those features."""
+    row = {(int(e), int(f)): i for i, (e, f) in enumerate(zip(raw["episode_index"], raw["frame_index"], strict=True))}
+    index = raw["index"].numpy()
+    tracker = PMMTracker(sk)
+    assert sk.trajectories
+    for traj in sk.trajectories:
+        rows = [row[(traj.episode, f)] for f in traj.frames]
+        np.testing.assert_allclose(z[rows], np.asarray(traj.features), atol=1e-4)
+        np.testing.assert_array_equal(policy.controller.frame_edge[index[rows]].numpy(),
+                                      tracker.track(np.asarray(traj.features, np.float32)))
+
+
 def test_policy_features_reproduce_the_extracted_ones(image_dataset: Path, image_skeleton: Skeleton) -> None:
     policy, pre = _trained_policy(image_dataset, image_skeleton)
     policy.eval()
     raw, batch = _all_frames(image_dataset, pre)
     with torch.no_grad():
         z = policy.controller.features(batch).numpy()
-    row = {(int(e), int(f)): i for i, (e, f) in enumerate(zip(raw["episode_index"], raw["frame_index"], strict=True))}
-    index = raw["index"].numpy()
-    tracker = PMMTracker(image_skeleton)
-    assert image_skeleton.trajectories
-    for traj in image_skeleton.trajectories:
-        rows = [row[(traj.episode, f)] for f in traj.frames]
-        np.testing.assert_allclose(z[rows], np.asarray(traj.features), atol=1e-4)
-        # Training's active edges (the dataset's frames through the stored encoder) are the replay of these features.
-        np.testing.assert_array_equal(policy.controller.frame_edge[index[rows]].numpy(),
-                                      tracker.track(np.asarray(traj.features, np.float32)))
+    _assert_matches_extraction(policy, image_skeleton, raw, z)
 
 
 def test_policy_features_joined_with_the_state_reproduce_the_extracted_ones(
@@ -186,15 +177,7 @@ def test_policy_features_joined_with_the_state_reproduce_the_extracted_ones(
     # The joined columns are the robot state itself, z-scored by the alphabet (the pre-processor leaves it raw).
     mean, std = np.asarray(sk.alphabet.mean[6:], np.float32), np.asarray(sk.alphabet.std[6:], np.float32)
     np.testing.assert_allclose(z[:, 6:], (raw["observation.state"].numpy() - mean) / std, rtol=1e-5, atol=1e-5)
-    row = {(int(e), int(f)): i for i, (e, f) in enumerate(zip(raw["episode_index"], raw["frame_index"], strict=True))}
-    index = raw["index"].numpy()
-    tracker = PMMTracker(sk)
-    assert sk.trajectories
-    for traj in sk.trajectories:
-        rows = [row[(traj.episode, f)] for f in traj.frames]
-        np.testing.assert_allclose(z[rows], np.asarray(traj.features), atol=1e-4)
-        np.testing.assert_array_equal(policy.controller.frame_edge[index[rows]].numpy(),
-                                      tracker.track(np.asarray(traj.features, np.float32)))
+    _assert_matches_extraction(policy, sk, raw, z)
     # with_state=false is the camera alone (the image features are the same encoder's: same seed, same frames).
     assert image_skeleton.feature_keys == ["observation.image"] and image_skeleton.alphabet.dim == 6
     assert "joined_state" not in image_skeleton.meta["image_encoder"]
