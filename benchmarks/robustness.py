@@ -17,9 +17,11 @@ resumed or grown):
 
 Steps 3 and 4 call the commands' ``main`` in this process (the same code and arguments, imported once).
 
-``--steps`` defaults to the ready config's budget (stack_cube: 500, the demo's). A work dir holds one task;
-runs with ``--train_args`` or ``--steer_args`` go to their own folder (``runs/<hash of the args>/``, the
-args written beside them), so a grid over flags resumes too.
+``--steps`` defaults to the ready config's budget (stack_cube 1,500: at the demo's 500, 2 of 12 runs grasp
+the cube 1-2 cm off centre and it slides off the stack; BENCHMARKS.md). A work dir holds one task;
+runs with ``--train_args``, ``--steer_args`` or ``--generate_args`` go to their own folder (``runs/<hash of the
+args>/``, the args written beside them; datasets made with ``--generate_args``, e.g. ``--pixels``, to
+``data/<hash>/``), so a grid over flags resumes too.
 
 It prints one line per run and, per N, the mean and range over the runs (BENCHMARKS.md, "stack_cube
 over data and training seeds", "avoid_strip (issue 19)"). ``--jobs`` runs that many grid cells at once
@@ -42,10 +44,9 @@ from importlib import resources
 from pathlib import Path
 
 PREFS = ("phi1", "phi2")
-# Grid defaults that differ from "100 demonstrations, the ready config's steps": stack_cube keeps the
-# demo's 500 steps and the cliff's 30/50/100 (its earlier script's runs); peg_insert's config needs 600.
+# Grid defaults that differ from "100 demonstrations": stack_cube's cliff at 30/50/100 (its earlier script's
+# runs); peg_insert's config needs 600.
 DEFAULT_DEMOS = {"stack_cube": [30, 50, 100], "peg_insert": [600]}
-DEFAULT_STEPS = {"stack_cube": 500}
 
 
 @dataclass(frozen=True)
@@ -119,10 +120,17 @@ class Grid:
         self.config = str(resources.files("lerobot_restruct.configs.policy").joinpath(f"{self.task}.json"))
         self.train_args: list[str] = shlex.split(args.train_args)
         self.steer_args: list[str] = shlex.split(args.steer_args)
+        self.generate_args: list[str] = shlex.split(args.generate_args)
+        self.data = self.work / "data"
+        if self.generate_args:  # other datasets (e.g. --pixels): their own folder, named by the flags
+            self.data = self.data / hashlib.sha1(json.dumps(self.generate_args).encode()).hexdigest()[:8]
         self.runs = self.work / "runs"
-        if self.train_args or self.steer_args:
+        if self.train_args or self.steer_args or self.generate_args:
             # Flags change the runs: their own folder, named by the flags, so a grid over flags resumes.
-            flags = json.dumps({"train_args": self.train_args, "steer_args": self.steer_args})
+            named = {"train_args": self.train_args, "steer_args": self.steer_args}
+            if self.generate_args:  # (absent otherwise, so the folders of earlier grids keep their names)
+                named["generate_args"] = self.generate_args
+            flags = json.dumps(named)
             self.runs = self.runs / hashlib.sha1(flags.encode()).hexdigest()[:8]
             self.runs.mkdir(parents=True, exist_ok=True)
             (self.runs / "args.json").write_text(flags + "\n")
@@ -131,13 +139,13 @@ class Grid:
         """The dataset of ``demos`` demonstrations at generation seed ``seed`` (generated once)."""
         with self._guard:
             lock = self._locks.setdefault((demos, seed), threading.Lock())
-        root = self.work / "data" / f"n{demos}_g{seed}"
+        root = self.data / f"n{demos}_g{seed}"
         with lock:
             if not (root / "meta" / "info.json").exists():
                 root.parent.mkdir(parents=True, exist_ok=True)
                 cmd = [_tool("lerobot-restruct"), "generate", "--task", self.task, "--episodes", str(demos),
-                       "--root", str(root), "--seed", str(seed)]
-                _run(cmd, self.work / "data" / f"n{demos}_g{seed}.log")
+                       "--root", str(root), "--seed", str(seed), *self.generate_args]
+                _run(cmd, self.data / f"n{demos}_g{seed}.log")
         return root
 
     def run(self, cell: Cell) -> dict[str, float]:
@@ -210,11 +218,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gen_seeds", type=_int_list, default=[11, 23, 5], help="dataset generation seeds")
     p.add_argument("--train_seeds", type=_int_list, default=[0, 1], help="training seeds")
     p.add_argument("--steps", type=int, default=None,
-                   help="training steps (default: the ready config's; stack_cube 500, the demo's)")
+                   help="training steps (default: the ready config's)")
     p.add_argument("--train_args", default="",
                    help="extra lerobot-train flags, one string, e.g. \"--policy.extraction.lstar.deterministic=true\"")
     p.add_argument("--steer_args", default="",
                    help="extra lerobot-restruct steer flags, e.g. \"--replay=compositional\"")
+    p.add_argument("--generate_args", default="",
+                   help="extra lerobot-restruct generate flags, e.g. \"--pixels --image-size 64 64\" (own data folder)")
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per eval seed")
     p.add_argument("--eval_seeds", type=_int_list, default=[0, 1, 2], help="evaluation seeds")
     p.add_argument("--jobs", type=int, default=2, help="grid cells run at once (default 2)")
@@ -223,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         args.demos = DEFAULT_DEMOS.get(args.task, [100])
     if args.steps is None:
         config = resources.files("lerobot_restruct.configs.policy").joinpath(f"{args.task}.json")
-        args.steps = DEFAULT_STEPS.get(args.task, json.loads(config.read_text())["steps"])
+        args.steps = json.loads(config.read_text())["steps"]
     for name in ("demos", "gen_seeds", "train_seeds", "eval_seeds"):
         if not getattr(args, name):
             p.error(f"--{name} is empty; give at least one value")
@@ -249,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         list(pool.map(one, cells))
 
-    flags = " ".join(grid.train_args + grid.steer_args)
+    flags = " ".join(grid.generate_args + grid.train_args + grid.steer_args)
     print(f"\n{args.task}, ready config{' + ' + flags if flags else ''}, {args.steps} steps; "
           f"eval {args.episodes} episodes x seeds {args.eval_seeds}")
     print(f"{'demos':>5}  {'runs':>4}  {'base SR mean [min, max]':>24}  {'phi1 SRP':>20}  {'phi2 SRP':>20}")

@@ -70,6 +70,7 @@ def main() -> None:
                   f"{sorted(info['labels'])}")
         if term or trunc or info.get("is_success"):
             break
+    print(f"end at t{t}: success={bool(info.get('is_success'))} labels={sorted(info['labels'])}")
 
 
 if __name__ == "__main__":
