@@ -1,7 +1,8 @@
 """``lerobot-restruct generate``: write scripted demonstrations of a task as a LeRobotDataset v3.
 
 The dataset writer is ``lerobot_restruct.envs.generate`` (its docstring lists the dataset's features);
-this module is the command's flags and checks.
+with ``--env metaworld`` it is ``lerobot_restruct.envs.metaworld`` (MetaWorld's scripted policies, recorded
+through LeRobot's ``MetaworldEnv``). This module is the command's flags and checks.
 """
 
 from __future__ import annotations
@@ -11,8 +12,11 @@ import sys
 import time
 
 from lerobot_restruct.cli_checks import UsageError, check_new_folder, float_in, int_at_least
+from lerobot_restruct.envs import metaworld as metaworld_gen
 from lerobot_restruct.envs.generate import DEFAULT_NOISE, generate_dataset
 from lerobot_restruct.envs.registry import TASKS
+
+ENVS = ("suite", "metaworld")
 
 
 def _parse_modes(items: list[str] | None) -> list[str] | dict[str, float] | None:
@@ -43,11 +47,21 @@ def main(argv: list[str] | None = None) -> int:
             "  lerobot-restruct generate --task stack_cube --episodes 100 --root data/stack_mix \\\n"
             "      --modes red_on_green=0.8 green_on_red=0.2\n"
             "  lerobot-restruct generate --task cone_cover --episodes 50 --root data/cone_px --pixels\n"
-            "  lerobot-restruct generate --task stack_cube --episodes 50 --root data/stack_vid --pixels --video"
+            "  lerobot-restruct generate --task stack_cube --episodes 50 --root data/stack_vid --pixels --video\n"
+            "  lerobot-restruct generate --env metaworld --task button-press-v3 --episodes 20 --root data/mw_button"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--task", required=True, help=f"one of {sorted(TASKS)}")
+    p.add_argument(
+        "--env",
+        choices=ENVS,
+        default="suite",
+        help="suite: this package's tasks (default); metaworld: LeRobot's MetaworldEnv with MetaWorld's scripted "
+        "policies (always stores observation.image; needs the metaworld extra)",
+    )
+    p.add_argument(
+        "--task", required=True, help=f"one of {sorted(TASKS)}; with --env metaworld a MetaWorld task (button-press-v3)"
+    )
     p.add_argument("--episodes", type=int_at_least(1), required=True, help="number of successful demonstrations")
     p.add_argument("--root", required=True, help="dataset folder to create (must not exist or be empty)")
     p.add_argument("--seed", type=int_at_least(0), default=0)
@@ -62,9 +76,16 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="modes to demonstrate, equally often (NAME ...), or a weighted mix (NAME=W ...)",
     )
-    p.add_argument("--noise", type=float_in(0.0), default=DEFAULT_NOISE, help="expert action noise (std)")
+    p.add_argument(
+        "--noise",
+        type=float_in(0.0),
+        default=None,
+        help=f"expert action noise (std; default {DEFAULT_NOISE}, 0 with --env metaworld)",
+    )
     p.add_argument("--repo-id", default=None, help="dataset repo id (default local/<task>)")
     args = p.parse_args(argv)
+    if args.env == "metaworld":
+        return _generate_metaworld(p, args)
     if args.task not in TASKS:
         print(f"lerobot-restruct generate: unknown task {args.task!r}; valid tasks: {sorted(TASKS)}", file=sys.stderr)
         return 2
@@ -82,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
             seed=args.seed,
             pixels=args.pixels,
             modes=_parse_modes(args.modes),
-            noise=args.noise,
+            noise=DEFAULT_NOISE if args.noise is None else args.noise,
             repo_id=args.repo_id,
             image_size=tuple(args.image_size),
             video=args.video,
@@ -94,6 +115,42 @@ def main(argv: list[str] | None = None) -> int:
         print(f"lerobot-restruct generate: error: {e}; nothing was written", file=sys.stderr)
         return 1
     print(f"wrote {args.episodes} {args.task} demonstrations to {root} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _generate_metaworld(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """``--env metaworld``: record MetaWorld's scripted policy through LeRobot's ``MetaworldEnv``."""
+    # --pixels is implied (MetaworldEnv always has a camera); these two have no MetaWorld meaning here.
+    for flag, given in (("--modes", args.modes), ("--video", args.video)):
+        if given:
+            parser.error(f"{flag} is not supported with --env metaworld (one scripted mode; camera stored in parquet)")
+    try:
+        task = metaworld_gen.check_task(args.task)
+        check_new_folder(args.root, "--root")
+    except ModuleNotFoundError as e:
+        print(f"lerobot-restruct generate: {e}", file=sys.stderr)
+        return 2
+    except (ValueError, UsageError) as e:
+        print(f"lerobot-restruct generate: error: {e}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    try:
+        root = metaworld_gen.generate_dataset(
+            task,
+            args.episodes,
+            args.root,
+            seed=args.seed,
+            image_size=tuple(args.image_size),
+            noise=0.0 if args.noise is None else args.noise,
+            repo_id=args.repo_id,
+        )
+    except (FileExistsError, ValueError, RuntimeError) as e:
+        print(f"lerobot-restruct generate: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"lerobot-restruct generate: error: {e}; nothing was written", file=sys.stderr)
+        return 1
+    print(f"wrote {args.episodes} metaworld {task} demonstrations to {root} in {time.perf_counter() - t0:.1f} s")
     return 0
 
 

@@ -1,0 +1,206 @@
+"""LeRobot's MetaWorld env on MuJoCo 4 (the shim) and ``lerobot-restruct generate --env metaworld``.
+
+MetaWorld is in the ``test`` extra, so these run in CI. Rendering a MetaWorld frame costs ~0.5 s on a CPU
+(software EGL, shadows of a 4096 map); the generation test renders small frames without shadows or
+reflections (``cheap_rendering``), which does not change what is under test: the keys, shapes and dtypes
+written, the resize, and that only successful episodes are kept.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import pytest
+
+pytest.importorskip(
+    "metaworld", reason="MetaWorld is not installed: pip install -c requirements.lock -e '.[metaworld]'"
+)
+
+import mujoco  # noqa: E402
+
+from lerobot_restruct.envs import metaworld as mw  # noqa: E402
+from lerobot_restruct.envs import metaworld_compat  # noqa: E402
+from lerobot_restruct.scripts import generate as generate_cli  # noqa: E402
+
+FAST_TASK = "handle-press-v3"  # the scripted policy solves it in ~35 steps, the fewest frames to render
+
+
+def test_metaworld_3_weld_reset_does_not_fit_mujoco_4_rows() -> None:
+    """Why the shim exists: metaworld 3.0.0 assigns 11 values to a whole ``eq_data`` row."""
+    if mujoco.mjNEQDATA == len(metaworld_compat.WELD_RESET):
+        pytest.skip(f"MuJoCo {mujoco.__version__} has 11 eq_data fields: metaworld 3.0.0 runs unpatched")
+    rows = np.zeros((2, mujoco.mjNEQDATA))
+    with pytest.raises(ValueError, match="broadcast"):
+        rows[0] = np.array(metaworld_compat.WELD_RESET)
+
+
+@pytest.mark.gl
+def test_shim_makes_a_reset_work_and_keeps_the_new_eq_data_field() -> None:
+    assert metaworld_compat.install() == metaworld_compat.needs_shim()
+    assert metaworld_compat.install() == metaworld_compat.needs_shim()  # idempotent
+    import metaworld.sawyer_xyz_env as sawyer
+
+    if metaworld_compat.needs_shim():
+        assert getattr(sawyer.SawyerMocapBase.reset_mocap_welds, metaworld_compat.PATCH_MARKER, False)
+    env = mw.make_env(FAST_TASK)
+    try:
+        env._ensure_env()  # its first MetaWorld reset() is the one that failed on MuJoCo 4
+        model = env._env.model
+        compiled = model.eq_data.copy()
+        obs, info = env.reset(seed=3)
+        welds = [i for i in range(model.neq) if model.eq_type[i] == mujoco.mjtEq.mjEQ_WELD]
+        assert welds, "MetaWorld's Sawyer has a mocap weld"
+        for i in welds:
+            np.testing.assert_array_equal(model.eq_data[i, :11], metaworld_compat.WELD_RESET)
+            np.testing.assert_array_equal(model.eq_data[i, 11:], compiled[i, 11:])  # MuJoCo 4's field, as compiled
+        assert obs["pixels"].shape == (*mw.EVAL_IMAGE_SIZE, 3) and obs["agent_pos"].shape == (4,)
+        assert info == {"is_success": False}
+    finally:
+        env.close()
+
+
+def test_shim_leaves_an_unknown_metaworld_function_alone(caplog: pytest.LogCaptureFixture) -> None:
+    class SawyerMocapBase:
+        def reset_mocap_welds(self) -> None:  # a release that changed the function
+            pass
+
+    module = ModuleType("metaworld.sawyer_xyz_env")
+    module.SawyerMocapBase = SawyerMocapBase  # type: ignore[attr-defined]
+    unpatched = SawyerMocapBase.reset_mocap_welds
+    with caplog.at_level("WARNING", logger=metaworld_compat.__name__):
+        assert metaworld_compat.patch_module(module) is False
+    assert SawyerMocapBase.reset_mocap_welds is unpatched
+    assert "not the 3.0.0 function" in caplog.text and "left unpatched" in caplog.text
+
+
+# Run by ``exec`` in the child: a function of this module would import this module, and with it the shim,
+# in the child itself; the child must get the shim from the forkserver's preload alone, as LeRobot's do.
+CHILD_CODE = f"""
+import metaworld.sawyer_xyz_env as sawyer
+queue.put(bool(getattr(sawyer.SawyerMocapBase.reset_mocap_welds, {metaworld_compat.PATCH_MARKER!r}, False)))
+"""
+
+
+@pytest.mark.slow  # starts a forkserver that imports this package (~10 s of CPU)
+def test_forkserver_workers_get_the_shim() -> None:
+    """lerobot-eval's MetaWorld workers are forkserver children (LeRobot's ``_LazyAsyncVectorEnv``).
+
+    The forkserver reads its preload list when it starts: this holds if no test of this process started
+    one before the shim was installed (none does; the plugin installs it before lerobot-eval's starts).
+    """
+    if not metaworld_compat.needs_shim():
+        pytest.skip("this MuJoCo needs no shim")
+    metaworld_compat.install()
+    context = multiprocessing.get_context("forkserver")
+    queue = context.Queue()
+    child = context.Process(target=exec, args=(CHILD_CODE, {"queue": queue}))
+    child.start()
+    try:
+        assert queue.get(timeout=120) is True
+    finally:
+        child.join(timeout=30)
+
+
+@pytest.fixture
+def cheap_rendering(monkeypatch: pytest.MonkeyPatch) -> None:
+    """MetaworldEnv rendering 32x32 frames with no shadows or reflections (~25 ms a frame instead of ~500)."""
+    make_env = mw.make_env
+
+    def make_cheap_env(task: str) -> Any:
+        env = make_env(task)
+        env._ensure_env()
+        env._env.model.vis.quality.shadowsize = 0
+        renderer = env._env.mujoco_renderer
+        renderer.width = renderer.height = 32  # still larger than the stored frames: the resize runs
+        scene = renderer._get_viewer("rgb_array").scn
+        for flag in (
+            mujoco.mjtRndFlag.mjRND_SHADOW,
+            mujoco.mjtRndFlag.mjRND_REFLECTION,
+            mujoco.mjtRndFlag.mjRND_SKYBOX,
+        ):
+            scene.flags[flag] = 0
+        return env
+
+    monkeypatch.setattr(mw, "make_env", make_cheap_env)
+
+
+@pytest.mark.gl
+def test_generate_writes_what_lerobot_eval_feeds_a_policy(cheap_rendering: None, tmp_path: Path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.envs.configs import MetaworldEnv as MetaworldEnvConfig
+    from lerobot.envs.utils import env_to_policy_features
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    root = tmp_path / "mw"
+    argv = [
+        "--env",
+        "metaworld",
+        "--task",
+        FAST_TASK,
+        "--episodes",
+        "2",
+        "--root",
+        str(root),
+        "--image-size",
+        "16",
+        "20",
+    ]
+    assert generate_cli.main(argv) == 0
+
+    ds = LeRobotDataset(f"local/metaworld_{FAST_TASK}", root=root)
+    assert ds.meta.total_episodes == 2 and ds.fps == mw.FPS
+    from_dataset = dataset_to_policy_features(ds.meta.features)
+    from_env = env_to_policy_features(MetaworldEnvConfig(task=FAST_TASK))
+    assert set(from_dataset) == set(from_env)  # observation.image, observation.state, action
+    for key, feature in from_env.items():
+        assert from_dataset[key].type == feature.type, key
+        if key != "observation.image":  # the camera is stored at --image-size; the pre-processor resizes
+            assert from_dataset[key].shape == feature.shape, key
+    assert from_dataset["observation.image"].shape == (3, 16, 20)
+    assert ds.meta.features["observation.image"]["dtype"] == "image"  # in parquet, like the suite's --pixels
+
+    frame = ds[0]
+    assert frame["observation.image"].shape == (3, 16, 20)
+    assert frame["task"] == mw.lerobot_metaworld().TASK_DESCRIPTIONS[FAST_TASK]
+    actions = np.stack([ds[i]["action"].numpy() for i in range(len(ds))])
+    assert np.abs(actions).max() <= 1.0 and np.abs(actions[:, :3]).max() > 0.1  # the expert moved the hand
+    # Both episodes end at the scripted policy's success (MetaworldEnv stops there), well before 500 steps.
+    lengths = [int(ep["length"]) for ep in ds.meta.episodes]
+    assert all(5 < n < 200 for n in lengths), lengths
+
+
+def test_generate_rejects_an_unknown_task_and_the_suite_only_flags(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = tmp_path / "mw"
+    assert (
+        generate_cli.main(["--env", "metaworld", "--task", "button-press", "--episodes", "1", "--root", str(root)]) == 2
+    )
+    err = capsys.readouterr().err
+    assert "unknown MetaWorld task 'button-press'" in err and "button-press-v3" in err and "valid tasks" in err
+    assert (
+        generate_cli.main(["--env", "metaworld", "--task", "stack_cube", "--episodes", "1", "--root", str(root)]) == 2
+    )
+    assert "unknown MetaWorld task 'stack_cube'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        generate_cli.main(
+            ["--env", "metaworld", "--task", FAST_TASK, "--episodes", "1", "--root", str(root), "--video"]
+        )
+    assert "--video is not supported with --env metaworld" in capsys.readouterr().err
+    assert not root.exists()
+    with pytest.raises(ValueError, match="unknown MetaWorld task 'nope-v3'"):
+        mw.check_task("nope-v3")
+    assert mw.check_task(f"metaworld-{FAST_TASK}") == FAST_TASK  # LeRobot's prefixed spelling
+
+
+def test_missing_metaworld_says_which_extra_to_install(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    monkeypatch.delitem(sys.modules, "lerobot.envs.metaworld", raising=False)
+    monkeypatch.setitem(sys.modules, "metaworld", None)  # import metaworld -> ModuleNotFoundError
+    with pytest.raises(ModuleNotFoundError, match=r"MetaWorld is not installed.*\.\[metaworld\]"):
+        mw.lerobot_metaworld()
