@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help=f"expert action noise (std; default {DEFAULT_NOISE}, 0 with --env metaworld)",
     )
-    p.add_argument("--repo-id", default=None, help="dataset repo id (default local/<task>)")
+    p.add_argument("--repo-id", default=None, help="dataset repo id (default local/<task>, or local/metaworld_<task>)")
     args = p.parse_args(argv)
     if args.env == "metaworld":
         return _generate_metaworld(p, args)
