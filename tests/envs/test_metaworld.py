@@ -8,7 +8,8 @@ written, the resize, and that only successful episodes are kept.
 
 from __future__ import annotations
 
-import multiprocessing
+import subprocess
+import sys
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -85,24 +86,30 @@ queue.put(bool(getattr(sawyer.SawyerMocapBase.reset_mocap_welds, {metaworld_comp
 """
 
 
-@pytest.mark.slow  # starts a forkserver that imports this package (~10 s of CPU)
-def test_forkserver_workers_get_the_shim() -> None:
-    """lerobot-eval's MetaWorld workers are forkserver children (LeRobot's ``_LazyAsyncVectorEnv``).
+# A fresh interpreter: a forkserver reads its preload list once, when it starts, so in this (pytest) process an
+# earlier test that started one would decide the result.
+FORKSERVER_SCRIPT = f"""
+import multiprocessing
+from lerobot_restruct.envs import metaworld_compat
+metaworld_compat.install()
+queue = multiprocessing.get_context("forkserver").Queue()
+child = multiprocessing.get_context("forkserver").Process(target=exec, args=({CHILD_CODE!r}, {{"queue": queue}}))
+child.start()
+print("patched" if queue.get(timeout=120) else "unpatched")
+child.join(timeout=30)
+"""
 
-    The forkserver reads its preload list when it starts: this holds if no test of this process started
-    one before the shim was installed (none does; the plugin installs it before lerobot-eval's starts).
-    """
+
+@pytest.mark.slow  # starts an interpreter and a forkserver that import this package (~10 s of CPU)
+def test_forkserver_workers_get_the_shim() -> None:
+    """lerobot-eval's MetaWorld workers are forkserver children (LeRobot's ``_LazyAsyncVectorEnv``)."""
     if not metaworld_compat.needs_shim():
         pytest.skip("this MuJoCo needs no shim")
-    metaworld_compat.install()
-    context = multiprocessing.get_context("forkserver")
-    queue = context.Queue()
-    child = context.Process(target=exec, args=(CHILD_CODE, {"queue": queue}))
-    child.start()
-    try:
-        assert queue.get(timeout=120) is True
-    finally:
-        child.join(timeout=30)
+    out = subprocess.run(
+        [sys.executable, "-c", FORKSERVER_SCRIPT], capture_output=True, text=True, timeout=240, check=False
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-1:] == ["patched"], out.stdout + out.stderr[-2000:]
 
 
 @pytest.fixture
