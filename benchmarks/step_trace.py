@@ -34,7 +34,9 @@ def main() -> None:
     args = ap.parse_args()
 
     policy, pre, post = load_policy(args.policy_path)
-    task, env = get_task(args.task), make_env(args.task)
+    # A camera policy gets the env's frames, as lerobot-restruct eval decides it.
+    pixels = any(k.startswith("observation.image") for k in (policy.config.input_features or {}))
+    task, env = get_task(args.task), make_env(args.task, pixels=pixels)
     edges = policy.skeleton.pmm.edges
     rec: dict[str, Any] = {}
     controller, logits = policy.controller.forward, policy.controller.attention_logits
