@@ -180,6 +180,40 @@ def rollout_expert(spec: TaskSpec, env: Any, mode: str, seed: int, noise: float)
     return {"frames": frames, "success": success, "final_labels": info["labels"]}
 
 
+def check_new_root(root: str | Path) -> Path:
+    """``root`` resolved; refused unless it does not exist or is an empty folder (nothing is overwritten)."""
+    root = Path(root).expanduser().resolve()
+    if root.exists() and (not root.is_dir() or any(root.iterdir())):
+        raise FileExistsError(f"dataset root {root} exists and is not empty; choose a new --root or remove it first")
+    return root
+
+
+@contextlib.contextmanager
+def dataset_in_temp(root: Path) -> Iterator[Path]:
+    """A temporary folder beside ``root`` to write a dataset into; moved to ``root`` only on success.
+
+    A failed or interrupted generation leaves neither a half-written ``root`` nor its temporary folder
+    (the ``.ROOT.tmp-PID`` folders of killed runs are removed at the next call). Episode writes go
+    through ``_fast_episode_writes`` while inside.
+    """
+    from lerobot_restruct.cli_checks import remove_stale_temps
+
+    remove_stale_temps(root)  # the .ROOT.tmp-PID folders of killed runs (dead PIDs)
+    tmp = root.parent / f".{root.name}.tmp-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    root.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with _fast_episode_writes():
+            yield tmp
+        if root.exists():  # an empty folder: replace it
+            root.rmdir()
+        os.replace(tmp, root)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
 def generate_dataset(
     task: str,
     episodes: int,
@@ -224,82 +258,65 @@ def generate_dataset(
         raise ValueError(f"noise must be >= 0, got {noise}")
     if video and not pixels:
         raise ValueError("video=True stores the camera as video, so it needs pixels=True (--video needs --pixels)")
-    root = Path(root).expanduser().resolve()
-    if root.exists() and (not root.is_dir() or any(root.iterdir())):
-        raise FileExistsError(f"dataset root {root} exists and is not empty; choose a new --root or remove it first")
+    root = check_new_root(root)
     schedule = mode_schedule(spec, episodes, modes, np.random.default_rng([seed, 1]))
     repo_id = repo_id or f"local/{task}"
-    from lerobot_restruct.cli_checks import remove_stale_temps
-
-    remove_stale_temps(root)  # the .ROOT.tmp-PID folders of killed runs (dead PIDs)
-    tmp = root.parent / f".{root.name}.tmp-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    root.parent.mkdir(parents=True, exist_ok=True)
     env = make_env(task, pixels=pixels, image_size=image_size)
     failures = 0
-    patches = contextlib.ExitStack()
     try:
-        patches.enter_context(_fast_episode_writes())
-        ds = LeRobotDataset.create(
-            repo_id=repo_id,
-            fps=spec.fps,
-            features=dataset_features(spec, pixels, image_size, video=video),
-            root=tmp,
-            robot_type="mocap_parallel_gripper",
-            use_videos=video,
-        )
-        attempt = 0
-        bar = tqdm(total=episodes, desc=f"generate {task}", unit="demo", disable=not progress)
-        for i, mode in enumerate(schedule):
-            while True:
-                # Seeds derived from (seed, episode, attempt): a failed attempt does not shift later episodes.
-                ep_seed = int(np.random.default_rng([seed, i, attempt]).integers(0, 2**31 - 1))
-                result = rollout_expert(spec, env, mode, ep_seed, noise)
-                if result["success"]:
-                    attempt = 0
-                    break
-                failures += 1
-                attempt += 1
-                if failures > MAX_ATTEMPTS_FACTOR * episodes:
-                    raise RuntimeError(
-                        f"the {task} expert failed {failures} times (mode {mode!r}, noise {noise}); "
-                        "lower --noise or check the task"
-                    )
-            mode_idx = np.array([spec.mode_index(mode)], dtype=np.int64)
-            for fr in result["frames"]:
-                frame = {
-                    "observation.state": fr["obs"]["agent_pos"],
-                    "observation.environment_state": fr["obs"]["environment_state"],
-                    "action": np.asarray(fr["action"], dtype=np.float32),
-                    "labels": labels_to_multihot(fr["labels"], spec.labels),
-                    "expert_mode": mode_idx,
-                    "task": spec.description,
-                }
-                if pixels:
-                    frame["observation.image"] = fr["obs"]["pixels"]
-                ds.add_frame(frame)
-            ds.save_episode()
-            bar.update(1)
-        bar.close()
-        ds.finalize()
-        # The task's object-relative feature map, for extraction.feature_type="relative".
-        from .registry import RELATIVE_FEATURE_TASKS, write_relative_feature_map
+        with dataset_in_temp(root) as tmp:
+            ds = LeRobotDataset.create(
+                repo_id=repo_id,
+                fps=spec.fps,
+                features=dataset_features(spec, pixels, image_size, video=video),
+                root=tmp,
+                robot_type="mocap_parallel_gripper",
+                use_videos=video,
+            )
+            attempt = 0
+            bar = tqdm(total=episodes, desc=f"generate {task}", unit="demo", disable=not progress)
+            for i, mode in enumerate(schedule):
+                while True:
+                    # Seeds derived from (seed, episode, attempt): a failed attempt does not shift later episodes.
+                    ep_seed = int(np.random.default_rng([seed, i, attempt]).integers(0, 2**31 - 1))
+                    result = rollout_expert(spec, env, mode, ep_seed, noise)
+                    if result["success"]:
+                        attempt = 0
+                        break
+                    failures += 1
+                    attempt += 1
+                    if failures > MAX_ATTEMPTS_FACTOR * episodes:
+                        raise RuntimeError(
+                            f"the {task} expert failed {failures} times (mode {mode!r}, noise {noise}); "
+                            "lower --noise or check the task"
+                        )
+                mode_idx = np.array([spec.mode_index(mode)], dtype=np.int64)
+                for fr in result["frames"]:
+                    frame = {
+                        "observation.state": fr["obs"]["agent_pos"],
+                        "observation.environment_state": fr["obs"]["environment_state"],
+                        "action": np.asarray(fr["action"], dtype=np.float32),
+                        "labels": labels_to_multihot(fr["labels"], spec.labels),
+                        "expert_mode": mode_idx,
+                        "task": spec.description,
+                    }
+                    if pixels:
+                        frame["observation.image"] = fr["obs"]["pixels"]
+                    ds.add_frame(frame)
+                ds.save_episode()
+                bar.update(1)
+            bar.close()
+            ds.finalize()
+            # The task's object-relative feature map, for extraction.feature_type="relative".
+            from .registry import RELATIVE_FEATURE_TASKS, write_relative_feature_map
 
-        if task in RELATIVE_FEATURE_TASKS:
-            write_relative_feature_map(str(tmp), task)
-        if spec.label_definitions:  # compound labels over primitives, for steering (skeleton.meta at extraction)
-            from ..skeleton.dataset import write_label_definitions
+            if task in RELATIVE_FEATURE_TASKS:
+                write_relative_feature_map(str(tmp), task)
+            if spec.label_definitions:  # compound labels over primitives, for steering (skeleton.meta at extraction)
+                from ..skeleton.dataset import write_label_definitions
 
-            write_label_definitions(tmp, spec.label_definitions)
-        if root.exists():  # an empty folder: replace it
-            root.rmdir()
-        os.replace(tmp, root)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+                write_label_definitions(tmp, spec.label_definitions)
     finally:
-        patches.close()
         env.close()
     if progress and failures:
         print(f"generate {task}: {failures} failed expert attempt(s) were replaced", file=sys.stderr)

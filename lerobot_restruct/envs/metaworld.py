@@ -21,9 +21,6 @@ MetaWorld 3.0.0 needs the MuJoCo 4 shim of :mod:`.metaworld_compat`, applied on 
 
 from __future__ import annotations
 
-import contextlib
-import os
-import shutil
 import sys
 from pathlib import Path
 from typing import Any
@@ -175,9 +172,7 @@ def generate_dataset(
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
-    from lerobot_restruct.cli_checks import remove_stale_temps
-
-    from .generate import _fast_episode_writes
+    from .generate import check_new_root, dataset_in_temp
 
     name = check_task(task)
     if episodes < 1:
@@ -187,58 +182,43 @@ def generate_dataset(
     if len(image_size) != 2 or min(int(s) for s in image_size) < 8:
         raise ValueError(f"image_size must be (height, width), both >= 8, got {tuple(image_size)}")
     image_size = (int(image_size[0]), int(image_size[1]))
-    root = Path(root).expanduser().resolve()
-    if root.exists() and (not root.is_dir() or any(root.iterdir())):
-        raise FileExistsError(f"dataset root {root} exists and is not empty; choose a new --root or remove it first")
+    root = check_new_root(root)
     datasets.disable_progress_bars()  # one bar per saved episode would drown ours
-    remove_stale_temps(root)
-    tmp = root.parent / f".{root.name}.tmp-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    root.parent.mkdir(parents=True, exist_ok=True)
     env = make_env(name)
     failures = 0
-    patches = contextlib.ExitStack()
     try:
-        patches.enter_context(_fast_episode_writes())
-        ds = LeRobotDataset.create(
-            repo_id=repo_id or f"local/metaworld_{name}",
-            fps=FPS,
-            features=dataset_features(image_size),
-            root=tmp,
-            robot_type="sawyer",
-            use_videos=False,
-        )
-        bar = tqdm(total=episodes, desc=f"generate metaworld {name}", unit="demo", disable=not progress)
-        for i in range(episodes):
-            attempt = 0
-            while True:
-                # Seeds derived from (seed, episode, attempt): a failed attempt does not shift later episodes.
-                ep_seed = int(np.random.default_rng([seed, i, attempt]).integers(0, 2**31 - 1))
-                result = rollout_expert(env, ep_seed, noise, image_size)
-                if result["success"]:
-                    break
-                failures += 1
-                attempt += 1
-                if failures > MAX_ATTEMPTS_FACTOR * episodes:
-                    raise RuntimeError(
-                        f"MetaWorld's scripted policy failed {failures} times on {name} (noise {noise}); "
-                        "lower --noise or choose another task"
-                    )
-            for frame in result["frames"]:
-                ds.add_frame({**frame, "task": env.task_description})
-            ds.save_episode()
-            bar.update(1)
-        bar.close()
-        ds.finalize()
-        if root.exists():  # an empty folder: replace it
-            root.rmdir()
-        os.replace(tmp, root)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        with dataset_in_temp(root) as tmp:
+            ds = LeRobotDataset.create(
+                repo_id=repo_id or f"local/metaworld_{name}",
+                fps=FPS,
+                features=dataset_features(image_size),
+                root=tmp,
+                robot_type="sawyer",
+                use_videos=False,
+            )
+            bar = tqdm(total=episodes, desc=f"generate metaworld {name}", unit="demo", disable=not progress)
+            for i in range(episodes):
+                attempt = 0
+                while True:
+                    # Seeds derived from (seed, episode, attempt): a failed attempt does not shift later episodes.
+                    ep_seed = int(np.random.default_rng([seed, i, attempt]).integers(0, 2**31 - 1))
+                    result = rollout_expert(env, ep_seed, noise, image_size)
+                    if result["success"]:
+                        break
+                    failures += 1
+                    attempt += 1
+                    if failures > MAX_ATTEMPTS_FACTOR * episodes:
+                        raise RuntimeError(
+                            f"MetaWorld's scripted policy failed {failures} times on {name} (noise {noise}); "
+                            "lower --noise or choose another task"
+                        )
+                for frame in result["frames"]:
+                    ds.add_frame({**frame, "task": env.task_description})
+                ds.save_episode()
+                bar.update(1)
+            bar.close()
+            ds.finalize()
     finally:
-        patches.close()
         env.close()
     if progress and failures:
         print(f"generate metaworld {name}: {failures} failed attempt(s) were replaced", file=sys.stderr)
