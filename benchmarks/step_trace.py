@@ -1,7 +1,7 @@
 """Step-by-step trace of one rollout of a (steered) restruct policy: where a steered rollout goes wrong.
 
 Usage:
-    python benchmarks/step_trace.py POLICY_PATH TASK [--seed 0] [--from 0] [--to 320]
+    python benchmarks/step_trace.py POLICY_PATH TASK [--seed 0] [--from 0] [--to 320] [--env_state] [--top 3]
 
 Prints, for each step in the range: the product state the tracker is in, the target of the active edge,
 the length of its action list, the TCP position, the action sent, the attention's ``a_prt``, the largest
@@ -31,6 +31,8 @@ def main() -> None:
     ap.add_argument("--to", dest="last", type=int, default=10**6)
     ap.add_argument("--env_state", action="store_true",
                     help="also print the observation's environment_state (object poses, flags) before each step")
+    ap.add_argument("--top", type=int, default=0,
+                    help="also print the K most attended items of the active list as episode:frame(weight)")
     args = ap.parse_args()
 
     policy, pre, post = load_policy(args.policy_path)
@@ -66,6 +68,13 @@ def main() -> None:
         obs, _, term, trunc, info = env.step(action)
         if args.first <= t <= args.last:
             wmax = "" if w is None else f" wmax={float(w[0].max()):.2f}"
+            if w is not None and args.top > 0:
+                k = min(args.top, int(policy.controller.list_mask[e].sum()))
+                top_w, top_i = torch.topk(w[0], k)
+                eps, frames = policy.controller.list_episode[e], policy.controller.list_frame[e]
+                wmax += " top=" + ",".join(
+                    f"{int(eps[i])}:{int(frames[i])}({float(v):.2f})" for v, i in zip(top_w, top_i, strict=True)
+                )
             print(f"t{t:3d} {policy.current_states[0]:14s} ->{edges[e].target:14s} "
                   f"n={int(policy.controller.list_mask[e].sum()):4d} tcp={np.round(tcp, 3)} act={np.round(action, 2)} "
                   f"prt={np.round(a_prt, 2)}{wmax}{env_state} lo={np.round(lo, 2)} hi={np.round(hi, 2)} "

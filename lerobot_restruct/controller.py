@@ -27,7 +27,7 @@ from .skeleton import Skeleton, SkeletonError
 
 def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: EntryLists = "own") -> dict[str, Tensor]:
     """Pad every edge's action list: actions ``[E, L, A]``, features ``[E, L, D]``, mask ``[E, L]``,
-    source episodes ``[E, L]`` (-1 on padding), ranges ``[E, A]``, means ``[E, A]``, and the centroid
+    source episodes and frames ``[E, L]`` (-1 on padding), ranges ``[E, A]``, means ``[E, A]``, and the centroid
     of each edge's base cluster ``[E, D]`` (``Alphabet.base_centroid``).
 
     An edge with an empty list (edges seen only in non-representative episodes) borrows the
@@ -65,6 +65,7 @@ def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: EntryLists
     feats = np.zeros((n_e, n_l, dim), np.float32)
     mask = np.zeros((n_e, n_l), bool)
     episodes = np.full((n_e, n_l), -1, np.int64)
+    frames = np.full((n_e, n_l), -1, np.int64)
     cents = np.zeros((n_e, dim), np.float32)
     for i, (e, items) in enumerate(lists):
         # The base cluster's centroid, also for a sub-cluster of a steered skeleton: the residual was trained
@@ -76,6 +77,7 @@ def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: EntryLists
             feats[i, j] = it.feature if it.feature is not None and len(it.feature) == dim else cent
             mask[i, j] = True
             episodes[i, j] = it.episode
+            frames[i, j] = it.frame
     big = np.float32(np.finfo(np.float32).max)
     lo = np.where(mask[..., None], acts, big).min(1)
     hi = np.where(mask[..., None], acts, -big).max(1)
@@ -88,6 +90,7 @@ def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: EntryLists
         "list_max": torch.from_numpy(hi),
         "list_mean": torch.from_numpy(mean.astype(np.float32)),
         "list_episode": torch.from_numpy(episodes),
+        "list_frame": torch.from_numpy(frames),  # where each item came from: for traces, not for training
         "edge_centroid": torch.from_numpy(cents),
     }
 

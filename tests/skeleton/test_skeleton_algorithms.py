@@ -560,6 +560,23 @@ def test_refined_edges_keep_the_controller_input_of_their_base_cluster() -> None
     assert twice.alphabet.base_centroid("p_1_1") == pytest.approx([0.5, 1.5])
 
 
+def test_list_tensors_name_each_items_source_frame() -> None:
+    # Traces (benchmarks/step_trace.py --top) read which demonstration frame the attention picks.
+    from lerobot_restruct.controller import build_list_tensors
+
+    sk = _labelled()
+    t = build_list_tensors(sk, 16)
+    checked = 0
+    for i, e in enumerate(sk.pmm.edges):
+        n = int(t["list_mask"][i].sum())
+        assert (t["list_frame"][i, n:] == -1).all()  # padding
+        if e.actions:  # (an edge without items borrows another list)
+            assert t["list_episode"][i, :n].tolist() == [it.episode for it in e.actions], e.key
+            assert t["list_frame"][i, :n].tolist() == [it.frame for it in e.actions], e.key
+            checked += 1
+    assert checked > 0
+
+
 def test_refine_by_assignment_and_predicate() -> None:
     sk = _labelled()
     rows = member_rows(sk.alphabet, "p")
