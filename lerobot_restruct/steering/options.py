@@ -34,6 +34,9 @@ class VLMConfig:
     timeout: float = 60.0  # seconds one request may take in all (connect, headers, body), > 0
     max_retries: int = 2  # further requests after an invalid answer or a failed request, >= 0
     images_per_cluster: int = 4  # representatives shown per cluster, >= 1
+    # Query 1 is asked up to this many times, each on the skeleton the previous YES refined, until the VLM answers
+    # NO (it splits at most one cluster per answer); 1: the paper's single query, >= 1.
+    refinement_rounds: int = 1
     task: str | None = None  # task text of the prompts; default the skeleton's meta["task"]
     dataset_root: str | None = None  # dataset to take representative images from; default the skeleton's provenance
     temperature: float = 0.0  # sampling temperature sent to the endpoint

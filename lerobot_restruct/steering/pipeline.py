@@ -86,10 +86,9 @@ class SteerResult:
         if self.grounding is not None:
             lines += ["label grounding:"] + [f"  {ln}" for ln in self.grounding.lines()]
         if self.translation is not None:
-            ref = self.translation.refinement
-            lines.append(
-                "VLM refinement: " + ("none" if ref is None else f"split {ref.symbol} into {len(ref.groups)}")
-            )
+            splits = self.translation.refinements or [x for x in [self.translation.refinement] if x is not None]
+            lines.append("VLM refinement: " + (", then ".join(f"split {x.symbol} into {len(x.groups)}" for x in splits)
+                                               or "none"))
             lines.append(f"VLM formula: {self.translation.formula_text}")
         lines.append(f"DFA: {self.dfa.num_states} states over {len(self.dfa.alphabet)} letters")
         base_pmm, pmm = self.base_skeleton.pmm, r.skeleton.pmm
@@ -107,6 +106,8 @@ class SteerResult:
             lines.append(f"representative trajectories: {n} in all, {n - len(r.rejected)} satisfy the preference "
                          f"whole, {len(r.rejected)} do not; the plan stitches {r.segments} segments of "
                          f"{len(r.accepted)} of them")
+            lines.append("plan parts by demonstration (cluster: episodes its segments come from): "
+                         + _parts_by_demonstration(r.skeleton))
         else:
             lines.append(f"representative trajectories: {len(r.accepted)} accepted, {len(r.rejected)} rejected")
         lines += _listed("rejected", r.rejected, max_listed)
@@ -120,6 +121,17 @@ class SteerResult:
         lines += _listed("pruned", r.pruned_edges, max_listed)
         lines.append("timings (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in self.timings.items()))
         return "\n".join(lines)
+
+
+def _parts_by_demonstration(skeleton: Skeleton) -> str:
+    """Each cluster of the stored segments, with the episodes whose segments visit it (alphabet order)."""
+    episodes: dict[str, set[int]] = {}
+    for tr in skeleton.trajectories:
+        for symbol in set(tr.symbols):
+            episodes.setdefault(symbol, set()).add(tr.episode)
+    known = set(skeleton.alphabet.symbols)
+    order = [s for s in skeleton.alphabet.symbols if s in episodes] + sorted(set(episodes) - known)
+    return "; ".join(f"{s}: {', '.join(map(str, sorted(episodes[s])))}" for s in order) or "(no segment)"
 
 
 def _listed(what: str, items: list[Any], limit: int) -> list[str]:

@@ -4,8 +4,11 @@ Query 1 (cluster refinement) shows the VLM the skeleton's clusters (N representa
 of each, or a text summary when the dataset has no images), a few representative
 trajectories as (cluster, action) sequences, and the preference; it answers ``NO`` or
 ``YES`` with a partition of one cluster's N representatives into K >= 2 sub-clusters.
-On ``YES`` that cluster is split (``refine_cluster``). Query 2 (LTL translation) then asks
-for one formula over the (refined) cluster alphabet.
+On ``YES`` that cluster is split (``refine_cluster``). With ``refinement_rounds`` > 1 query 1
+is asked again on the refined skeleton until the VLM answers NO (the paper's prompt splits at
+most one cluster "in this response"; a preference such as can_sorting's swapped mapping needs
+several splits). Query 2 (LTL translation) then asks for one formula over the (refined)
+cluster alphabet.
 
 This module runs the two queries; the endpoint is any OpenAI-compatible ``/chat/completions``
 server (``vlm_client``), the prompts are ``vlm_prompts`` and the strict answer parsers
@@ -51,7 +54,8 @@ class Translation:
         formula_text: the VLM's one-line formula, as it answered it.
         formula: that formula parsed (logic AST) over ``skeleton``'s alphabet.
         skeleton: the skeleton the formula is over (refined if query 1 said YES).
-        refinement: the accepted split, or ``None``.
+        refinement: the first accepted split, or ``None`` (the paper's single query 1).
+        refinements: every accepted split, in the order applied (one per YES of query 1).
         tries: requests made for query 1 and query 2.
         transcript: every (query, answer) exchanged, for the report.
     """
@@ -62,6 +66,7 @@ class Translation:
     refinement: Refinement | None
     tries: dict[str, int] = field(default_factory=dict)
     transcript: list[tuple[str, str]] = field(default_factory=list)
+    refinements: list[Refinement] = field(default_factory=list)
 
 
 class VLMTranslator:
@@ -69,7 +74,7 @@ class VLMTranslator:
 
     Args:
         config: the settings (``VLMConfig``: endpoint, model, key, timeout, retries, images per
-            cluster, task text, dataset, temperature); unset endpoint, model and key come from the
+            cluster, refinement rounds, task text, dataset, temperature); unset endpoint, model and key come from the
             environment (``$RESTRUCT_VLM_BASE_URL`` or ``$OPENAI_BASE_URL``, ``$RESTRUCT_VLM_MODEL``,
             ``$RESTRUCT_VLM_API_KEY`` or ``$OPENAI_API_KEY``; no key is sent if none is set).
         overrides: keyword overrides of ``config``'s fields (``VLMTranslator(base_url=..., model=...)``).
@@ -98,14 +103,17 @@ class VLMTranslator:
                 "no VLM model name is configured: pass model (CLI: --vlm.model) or set RESTRUCT_VLM_MODEL",
                 query="configuration",
             )
-        if config.timeout <= 0 or config.max_retries < 0 or config.images_per_cluster < 1:
+        if (config.timeout <= 0 or config.max_retries < 0 or config.images_per_cluster < 1
+                or config.refinement_rounds < 1):
             raise ValueError(
-                f"timeout must be > 0, max_retries >= 0 and images_per_cluster >= 1; got timeout={config.timeout}, "
-                f"max_retries={config.max_retries}, images_per_cluster={config.images_per_cluster}"
+                "timeout must be > 0, max_retries >= 0, images_per_cluster >= 1 and refinement_rounds >= 1; got "
+                f"timeout={config.timeout}, max_retries={config.max_retries}, "
+                f"images_per_cluster={config.images_per_cluster}, refinement_rounds={config.refinement_rounds}"
             )
         self.timeout = float(config.timeout)
         self.max_retries = int(config.max_retries)
         self.images_per_cluster = int(config.images_per_cluster)
+        self.refinement_rounds = int(config.refinement_rounds)
         self.task = config.task
         self.dataset_root = config.dataset_root
         self.temperature = float(config.temperature)
@@ -198,7 +206,7 @@ class VLMTranslator:
 
     # -- the two queries ----------------------------------------------------------------
     def translate(self, preference: str, skeleton: Skeleton) -> Translation:
-        """Run query 1 (refinement, applied on YES) and query 2 (translation); see the module docstring.
+        """Query 1 (refinement: applied on YES, asked again while YES up to ``refinement_rounds``), then query 2.
 
         Raises:
             TranslatorError: the endpoint failed or kept answering invalidly; nothing was changed.
@@ -206,33 +214,17 @@ class VLMTranslator:
         if not preference.strip():
             raise TranslatorError("the preference is empty; describe the wanted behaviour in words", query="input")
         transcript: list[tuple[str, str]] = []
-        reps = self._representatives(skeleton)
-        counts = {r.symbol: len(r.rows) for r in reps}
-        refinement, tries1 = self._ask(
-            "cluster refinement",
-            refinement_messages(skeleton, preference, reps, self._task(skeleton)),
-            lambda text: parse_refinement_answer(text, counts),
-            transcript,
-        )
         refined = skeleton
-        if refinement is not None:
-            rep = next(r for r in reps if r.symbol == refinement.symbol)
-            group_of = {i: k for k, g in enumerate(refinement.groups, start=1) for i in g}
-            rep_groups = [group_of[i] for i in range(1, len(rep.rows) + 1)]
-            try:
-                # The VLM labelled N representatives; their nearest-representative groups split all members.
-                assignment = assignment_from_representatives(skeleton.alphabet, refinement.symbol, rep.rows, rep_groups)
-                refined = refine_cluster(
-                    skeleton, refinement.symbol, assignment, num_subclusters=len(refinement.groups)
-                )
-            except SkeletonError as e:
-                raise TranslatorError(
-                    f"the VLM's split of cluster {refinement.symbol} into {len(refinement.groups)} sub-clusters "
-                    f"(images {refinement.groups}) cannot be applied: {e}",
-                    query="cluster refinement",
-                    tries=tries1,
-                    answers=[a for q, a in transcript if q == "cluster refinement"],
-                ) from e
+        reps = self._representatives(refined)
+        refinements: list[Refinement] = []
+        tries1 = 0
+        while len(refinements) < self.refinement_rounds:
+            refinement, tries = self._ask_refinement(refined, preference, reps, transcript)
+            tries1 += tries
+            if refinement is None:
+                break
+            refined = self._apply_refinement(refined, refinement, reps, tries1, transcript)
+            refinements.append(refinement)
             reps = self._representatives(refined)
         symbols = list(refined.alphabet.symbols)
         formula, tries2 = self._ask(
@@ -246,7 +238,41 @@ class VLMTranslator:
             formula_text=answer_lines(text)[0],
             formula=parsed,
             skeleton=refined,
-            refinement=refinement,
+            refinement=refinements[0] if refinements else None,
             tries={"cluster refinement": tries1, "LTL translation": tries2},
             transcript=transcript,
+            refinements=refinements,
         )
+
+    def _ask_refinement(
+        self, skeleton: Skeleton, preference: str, reps: list[Representatives], transcript: list[tuple[str, str]]
+    ) -> tuple[Refinement | None, int]:
+        """One round of query 1 on ``skeleton``: the accepted split (``None`` for NO) and the requests made."""
+        counts = {r.symbol: len(r.rows) for r in reps}
+        return self._ask(
+            "cluster refinement",
+            refinement_messages(skeleton, preference, reps, self._task(skeleton)),
+            lambda text: parse_refinement_answer(text, counts),
+            transcript,
+        )
+
+    def _apply_refinement(
+        self, skeleton: Skeleton, refinement: Refinement, reps: list[Representatives], tries: int,
+        transcript: list[tuple[str, str]],
+    ) -> Skeleton:
+        """``skeleton`` with the VLM's split applied, or ``TranslatorError`` saying why it cannot be."""
+        rep = next(r for r in reps if r.symbol == refinement.symbol)
+        group_of = {i: k for k, g in enumerate(refinement.groups, start=1) for i in g}
+        rep_groups = [group_of[i] for i in range(1, len(rep.rows) + 1)]
+        try:
+            # The VLM labelled N representatives; their nearest-representative groups split all members.
+            assignment = assignment_from_representatives(skeleton.alphabet, refinement.symbol, rep.rows, rep_groups)
+            return refine_cluster(skeleton, refinement.symbol, assignment, num_subclusters=len(refinement.groups))
+        except SkeletonError as e:
+            raise TranslatorError(
+                f"the VLM's split of cluster {refinement.symbol} into {len(refinement.groups)} sub-clusters "
+                f"(images {refinement.groups}) cannot be applied: {e}",
+                query="cluster refinement",
+                tries=tries,
+                answers=[a for q, a in transcript if q == "cluster refinement"],
+            ) from e
