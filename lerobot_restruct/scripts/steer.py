@@ -121,6 +121,11 @@ def build_parser() -> argparse.ArgumentParser:
                    default=VLM_DEFAULTS.max_retries, help="retries after an invalid answer or failed request")
     p.add_argument("--vlm.images_per_cluster", dest="vlm_images", type=int_at_least(1),
                    default=VLM_DEFAULTS.images_per_cluster, help="representative images per cluster")
+    p.add_argument("--vlm.refinement_rounds", dest="vlm_rounds", type=int_at_least(1),
+                   default=VLM_DEFAULTS.refinement_rounds,
+                   help="ask the refinement question again on the refined skeleton, up to this many times, until the "
+                   "VLM answers NO (1: the paper's single question; a preference over several never-shown labels, "
+                   "such as can_sorting phi1, needs several splits)")
     p.add_argument("--vlm.dataset_root", dest="vlm_dataset_root", default=None,
                    help="dataset folder to load representative images from (default: the skeleton's provenance)")
     p.add_argument("--task", "--env.type", dest="env_type", default=None,
@@ -199,7 +204,7 @@ def steer_options_from_args(args: argparse.Namespace) -> SteerOptions:
     if args.vocabulary == "natural" or (args.vocabulary == "auto" and args.vlm_base_url):
         vlm = VLMConfig(
             base_url=args.vlm_base_url, model=args.vlm_model, api_key=args.vlm_api_key, timeout=args.vlm_timeout,
-            max_retries=args.vlm_max_retries, images_per_cluster=args.vlm_images,
+            max_retries=args.vlm_max_retries, images_per_cluster=args.vlm_images, refinement_rounds=args.vlm_rounds,
             task=args.task_description or _task_text(args.env_type), dataset_root=args.vlm_dataset_root,
         )
     return SteerOptions(

@@ -271,6 +271,7 @@ STEER_CASES = [
     (["--threshold=nan"], ["--threshold", "must be in"]),
     (["--vlm.timeout=0"], ["--vlm.timeout", "must be in (0.0"]),
     (["--vlm.max_retries=-1"], ["--vlm.max_retries", "must be >= 0"]),
+    (["--vlm.refinement_rounds=0"], ["--vlm.refinement_rounds", "must be >= 1"]),
     (["--preference="], ["--preference is empty", "give a formula"]),
     (["--preference=phi9", "--task=stack_cube"], ["phi9 is not a named preference of stack_cube",
                                                   "phi1: F(red_on_green) & G(!green_on_red)"]),

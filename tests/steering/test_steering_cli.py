@@ -157,6 +157,11 @@ def test_task_names_the_suite_task_as_in_eval(checkpoint: Path, tmp_path: Path, 
     args = build_parser().parse_args(["--policy.path=P", "--preference=p", "--output_dir=O",
                                       "--task_description=stack the cubes", *vlm])
     assert args.env_type is None and steer_options_from_args(args).vlm.task == "stack the cubes"
+    assert steer_options_from_args(args).vlm.refinement_rounds == 1  # the paper's single refinement query
+    args = build_parser().parse_args(["--policy.path=P", "--preference=p", "--output_dir=O", *vlm,
+                                      "--vlm.refinement_rounds=4", "--vlm.images_per_cluster=7"])
+    given = steer_options_from_args(args).vlm
+    assert (given.refinement_rounds, given.images_per_cluster) == (4, 7)
     # without an endpoint and with a formula vocabulary no VLM settings are made
     args = build_parser().parse_args(["--policy.path=P", "--preference=p", "--output_dir=O", "--vocabulary=labels"])
     assert steer_options_from_args(args).vlm is None
