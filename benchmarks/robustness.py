@@ -121,6 +121,11 @@ class Grid:
         self.train_args: list[str] = shlex.split(args.train_args)
         self.steer_args: list[str] = shlex.split(args.steer_args)
         self.generate_args: list[str] = shlex.split(args.generate_args)
+        # Evaluation flags change no training: the same runs, other result files (eval_<name>_<hash>.json).
+        self.eval_args: list[str] = shlex.split(args.eval_args)
+        self.eval_suffix = (
+            "_" + hashlib.sha1(json.dumps(self.eval_args).encode()).hexdigest()[:8] if self.eval_args else ""
+        )
         self.data = self.work / "data"
         if self.generate_args:  # other datasets (e.g. --pixels): their own folder, named by the flags
             self.data = self.data / hashlib.sha1(json.dumps(self.generate_args).encode()).hexdigest()[:8]
@@ -187,12 +192,12 @@ class Grid:
             policies[p] = target
         seeds = ",".join(str(s) for s in a.eval_seeds)
         for name, path in policies.items():
-            res = out / f"eval_{name}.json"
+            res = out / f"eval_{name}{self.eval_suffix}.json"
             if not res.exists():
                 pref = "phi1" if name == "base" else name
                 argv = [f"--policy.path={path}", f"--task={self.task}", f"--preference={pref}",
-                        f"--episodes={a.episodes}", f"--seeds={seeds}", f"--output={res}"]
-                _run_main("lerobot_restruct.scripts.eval", argv, out / f"eval_{name}.log")
+                        f"--episodes={a.episodes}", f"--seeds={seeds}", f"--output={res}", *self.eval_args]
+                _run_main("lerobot_restruct.scripts.eval", argv, out / f"eval_{name}{self.eval_suffix}.log")
             r = json.loads(res.read_text())
             result[name] = r["sr"] if name == "base" else r["srp"]
             if name == "base":
@@ -225,6 +230,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="extra lerobot-restruct steer flags, e.g. \"--replay=compositional\"")
     p.add_argument("--generate_args", default="",
                    help="extra lerobot-restruct generate flags, e.g. \"--pixels --image-size 64 64\" (own data folder)")
+    p.add_argument("--eval_args", default="",
+                   help="extra lerobot-restruct eval flags, e.g. \"--policy.attention_commit=true\" (the same trained "
+                   "runs, their own result files)")
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per eval seed")
     p.add_argument("--eval_seeds", type=_int_list, default=[0, 1, 2], help="evaluation seeds")
     p.add_argument("--jobs", type=int, default=2, help="grid cells run at once (default 2)")
@@ -259,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         list(pool.map(one, cells))
 
-    flags = " ".join(grid.generate_args + grid.train_args + grid.steer_args)
+    flags = " ".join(grid.generate_args + grid.train_args + grid.steer_args + grid.eval_args)
     print(f"\n{args.task}, ready config{' + ' + flags if flags else ''}, {args.steps} steps; "
           f"eval {args.episodes} episodes x seeds {args.eval_seeds}")
     print(f"{'demos':>5}  {'runs':>4}  {'base SR mean [min, max]':>24}  {'phi1 SRP':>20}  {'phi2 SRP':>20}")

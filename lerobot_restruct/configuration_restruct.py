@@ -78,6 +78,11 @@ class RestructConfig(PreTrainedConfig):
         attention_keys: what an item's key is computed from: ``"state_action"`` (its feature and action),
             ``"state"`` (its feature), or ``"distance"`` (no keys: a learned diagonal metric between ``z_t``
             and the item's feature, i.e. kernel regression over the list).
+        attention_commit: at inference, attend only over the items of the behaviour group (demonstrations
+            that did the same things in the same order, ``skeleton.episodes.trajectory_behaviour_groups``) that holds
+            most of the attention weight, so that a list holding several behaviours at one observation is
+            followed as one of them instead of averaged; training is unchanged (pair it with
+            ``list_same_behaviour``, which trains on such lists).
         max_list_len: the most items the controller attends over per edge, >= 1; longer lists are
             subsampled evenly (deterministic).
         entry_lists: ``"own"``: an edge attends over its own items; ``"with_loop"``: an edge into a state
@@ -127,6 +132,7 @@ class RestructConfig(PreTrainedConfig):
     attention_dim: int = 64
     attention_temperature: float = 1.0
     attention_keys: AttentionKeys = "state_action"
+    attention_commit: bool = False
     max_list_len: int = 256
     entry_lists: EntryLists = "own"
 

@@ -23,12 +23,15 @@ from torch import Tensor, nn
 
 from .configuration_restruct import EntryLists, RestructConfig
 from .skeleton import Skeleton, SkeletonError
+from .skeleton.episodes import trajectory_behaviour_groups
 
 
 def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: EntryLists = "own") -> dict[str, Tensor]:
     """Pad every edge's action list: actions ``[E, L, A]``, features ``[E, L, D]``, mask ``[E, L]``,
-    source episodes and frames ``[E, L]`` (-1 on padding), ranges ``[E, A]``, means ``[E, A]``, and the centroid
-    of each edge's base cluster ``[E, D]`` (``Alphabet.base_centroid``).
+    source episodes and frames ``[E, L]`` (-1 on padding), the behaviour group of each item's demonstration
+    ``[E, L]`` (``trajectory_behaviour_groups``; -1 on padding and for an episode no trajectory holds),
+    ranges ``[E, A]``, means ``[E, A]``, and the centroid of each edge's base cluster ``[E, D]``
+    (``Alphabet.base_centroid``).
 
     An edge with an empty list (edges seen only in non-representative episodes) borrows the
     union of the lists of the edges with the same symbol, else of the edges leaving the same
@@ -66,6 +69,8 @@ def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: EntryLists
     mask = np.zeros((n_e, n_l), bool)
     episodes = np.full((n_e, n_l), -1, np.int64)
     frames = np.full((n_e, n_l), -1, np.int64)
+    groups = np.full((n_e, n_l), -1, np.int64)
+    group_of = trajectory_behaviour_groups(skeleton.trajectories)
     cents = np.zeros((n_e, dim), np.float32)
     for i, (e, items) in enumerate(lists):
         # The base cluster's centroid, also for a sub-cluster of a steered skeleton: the residual was trained
@@ -78,6 +83,7 @@ def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: EntryLists
             mask[i, j] = True
             episodes[i, j] = it.episode
             frames[i, j] = it.frame
+            groups[i, j] = group_of.get(int(it.episode), -1)
     big = np.float32(np.finfo(np.float32).max)
     lo = np.where(mask[..., None], acts, big).min(1)
     hi = np.where(mask[..., None], acts, -big).max(1)
@@ -91,6 +97,7 @@ def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: EntryLists
         "list_mean": torch.from_numpy(mean.astype(np.float32)),
         "list_episode": torch.from_numpy(episodes),
         "list_frame": torch.from_numpy(frames),  # where each item came from: for traces, not for training
+        "list_group": torch.from_numpy(groups),
         "edge_centroid": torch.from_numpy(cents),
     }
 
@@ -240,6 +247,8 @@ class RestructController(nn.Module):
         if self.config.use_attention_clamp:
             acts, mask = self.list_actions[edge], self.list_mask[edge] if keep is None else keep
             logits = self.attention_logits(z, phi, edge, acts)
+            if keep is None and self.config.attention_commit and not self.training:
+                keep = mask = self.committed_items(logits, mask, edge)
             w = torch.softmax(logits.masked_fill(~mask, float("-inf")), dim=-1)
             a_prt = torch.einsum("bl,bla->ba", w, acts)
         else:  # ablation "w/o Attention + Clamp": the list's mean action, no clamp
@@ -256,6 +265,19 @@ class RestructController(nn.Module):
             hi = acts.masked_fill(~keep[..., None], -big).amax(1)
         a = torch.maximum(torch.minimum(a_raw, hi), lo)
         return a, a_raw, a_prt, lo, hi
+
+    def committed_items(self, logits: Tensor, mask: Tensor, edge: Tensor) -> Tensor:
+        """The items ``[B, L]`` of the one behaviour group that holds most of each row's attention weight.
+
+        A list may hold several behaviours at one observation (a fixed scene's first frames look alike in
+        both stacking orders); attending over all of them averages the modes (``attention_commit``).
+        Items of episodes in no group (-1) count as one group of their own.
+        """
+        w = torch.softmax(logits.masked_fill(~mask, float("-inf")), dim=-1)
+        group = self.list_group[edge] + 1  # 0: no group
+        mass = torch.zeros(w.shape[0], int(self.list_group.max()) + 2, dtype=w.dtype, device=w.device)
+        mass.scatter_add_(1, group, w)
+        return (group == mass.argmax(1, keepdim=True)) & mask
 
     def attention_logits(self, z: Tensor, phi: Tensor, edge: Tensor, acts: Tensor) -> Tensor:
         """Attention logits ``[B, L]`` over each row's list (``acts``: the gathered list actions)."""

@@ -60,6 +60,8 @@ class EvalResult:
     mean_length_success: float | None = None
     wall_s: float = 0.0
     records: list[EpisodeRecord] = field(default_factory=list)
+    # Inference-time settings the evaluation changed on the loaded checkpoint (e.g. {"attention_commit": true}).
+    overrides: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """The lossless JSON form (plain lists, dicts and numbers)."""
@@ -411,8 +413,14 @@ def evaluate(
     progress: bool = True,
     policy: Any = None,
     strip_path: str | Path | None = None,
+    attention_commit: bool | None = None,
 ) -> EvalResult:
-    """Evaluate a checkpoint (or an already loaded ``(policy, pre, post)`` triple) on ``task``."""
+    """Evaluate a checkpoint (or an already loaded ``(policy, pre, post)`` triple) on ``task``.
+
+    ``attention_commit`` (a restruct policy only; ``None``: the checkpoint's) sets the inference-time
+    ``RestructConfig.attention_commit`` on the loaded policy, so that one trained checkpoint is evaluated
+    both ways; the result's ``overrides`` records it.
+    """
     from lerobot_restruct.envs import get_task
 
     try:
@@ -436,9 +444,17 @@ def evaluate(
             raise EvalError(f"{policy_path}: {e}") from None
     policy, pre, post = policy
     check_policy_fits_task(policy.config, spec, getattr(policy, "skeleton", None))
+    overrides: dict[str, Any] = {}
+    if attention_commit is not None:
+        if getattr(policy.config, "type", None) != "restruct":
+            raise EvalError(f"attention_commit is a restruct option; {policy_path} is a {policy.config.type!r} policy")
+        policy.config.attention_commit = bool(attention_commit)
+        overrides["attention_commit"] = bool(attention_commit)
     t0 = time.perf_counter()
     records = rollout(
         policy, pre, post, task, list(seeds), episodes, formula, order, batch_size, progress=progress,
         strip_path=strip_path,
     )
-    return summarize(records, task, str(policy_path), name, formula, seeds, episodes, order, time.perf_counter() - t0)
+    result = summarize(records, task, str(policy_path), name, formula, seeds, episodes, order, time.perf_counter() - t0)
+    result.overrides = overrides
+    return result

@@ -48,7 +48,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu")
     p.add_argument("--output", default=None, help="write the result as JSON here (a new file)")
     p.add_argument("--strip", default=None, help="draw the first episode as a strip of frames (PNG) here (a new file)")
+    p.add_argument("--policy.attention_commit", dest="attention_commit", default=None, type=_bool,
+                   help="restruct only: true/false sets the inference-time attention_commit on the loaded checkpoint "
+                   "(attend over one behaviour group's items; default: the checkpoint's setting)")
     return p
+
+
+def _bool(text: str) -> bool:
+    low = text.strip().lower()
+    if low in ("true", "1", "yes"):
+        return True
+    if low in ("false", "0", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.strip is not None:
             check_new_file(args.strip, "--strip", make_parents=True)
         result = evaluate(args.policy_path, args.task, args.preference, args.episodes, seeds, args.batch_size,
-                          args.device, strip_path=args.strip)
+                          args.device, strip_path=args.strip, attention_commit=args.attention_commit)
     except (EvalError, UsageError) as e:
         print(f"lerobot-restruct eval: error: {e}", file=sys.stderr)
         return 2

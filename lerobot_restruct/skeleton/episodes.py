@@ -110,3 +110,18 @@ def behaviour_signature(steps: list[frozenset[str]] | list[set[str]]) -> tuple[s
         order.extend(new)
         seen.update(new)
     return tuple(order)
+
+
+def trajectory_behaviour_groups(trajectories: list) -> dict[int, int]:
+    """Episode -> behaviour group id over a skeleton's representative ``trajectories``.
+
+    Two trajectories are in one group when their :func:`behaviour_signature` is the same: over their
+    per-frame task labels where they were stored (the signature training's ``list_same_behaviour``
+    groups by), else over their cluster symbols. Ids are numbered in trajectory order from 0.
+    """
+    ids: dict[tuple[str, ...], int] = {}
+    out: dict[int, int] = {}
+    for tr in trajectories:
+        steps = [frozenset(x) for x in tr.labels] if tr.labels else [frozenset([s]) for s in tr.symbols]
+        out[int(tr.episode)] = ids.setdefault(behaviour_signature(steps), len(ids))
+    return out

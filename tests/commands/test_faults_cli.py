@@ -100,6 +100,7 @@ def assert_refused(rc: int, err: str, *needles: str) -> None:
 EVAL_CASES = [
     # (extra argv, what the message must name)
     (["--episodes=0"], ["--episodes", "must be >= 1"]),
+    (["--policy.attention_commit=maybe"], ["--policy.attention_commit", "expected true or false"]),
     (["--episodes=-1"], ["--episodes", "must be >= 1"]),
     (["--batch_size=0"], ["--batch_size", "must be >= 1"]),
     (["--seeds="], ["--seeds is empty", "e.g. --seeds=0,1,2"]),
@@ -261,7 +262,16 @@ def test_eval_writes_a_new_output_and_accepts_env_type(checkpoint: Path, tmp_pat
                     "--batch_size=1", f"--output={out}"])
     assert rc == 0, capsys.readouterr().err
     assert json.loads(out.read_text())["episodes"] == 1
+    assert json.loads(out.read_text())["overrides"] == {}
     assert sorted(p.name for p in out.parent.iterdir()) == ["r.json"]  # no temporary file left
+    # an inference-time option set on the loaded checkpoint is recorded; the checkpoint is not changed
+    before = (checkpoint / "config.json").read_text()
+    out = tmp_path / "commit.json"
+    rc = eval_main([f"--policy.path={checkpoint}", "--task=stack_cube", "--episodes=1", "--seeds=0",
+                    "--batch_size=1", f"--output={out}", "--policy.attention_commit=true"])
+    assert rc == 0, capsys.readouterr().err
+    assert json.loads(out.read_text())["overrides"] == {"attention_commit": True}
+    assert (checkpoint / "config.json").read_text() == before
 
 
 # -- steer --------------------------------------------------------------------------------------------

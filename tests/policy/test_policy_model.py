@@ -532,3 +532,51 @@ def test_image_inputs_go_through_the_cnn() -> None:
     p.reset()
     a2 = p.select_action({**obs, "observation.image": torch.rand(2, 3, 24, 24)})
     assert a1.shape == (2, ACTION_DIM) and not torch.equal(a1, a2)
+
+
+def test_attention_commit_follows_one_behaviour_instead_of_averaging() -> None:
+    # The shared start edge holds both branches' items; give them opposite actions (a fixed scene's first
+    # frames look alike in both stacking orders, BENCHMARKS.md "Camera-only stack_cube, the fix").
+    from lerobot_restruct.skeleton.pmm import ActionItem
+
+    sk = make_skeleton()
+    e = next(i for i, edge in enumerate(sk.pmm.edges) if edge.key == ("q0", "a", "q0"))
+    loop = sk.pmm.edges[e]
+    loop.actions = [ActionItem([-1.0, -1.0] if it.episode == 1 else [1.0, 1.0], it.episode, it.frame, it.feature)
+                    for it in loop.actions]
+    plain, commit = _policy(sk), _policy(sk, attention_commit=True)
+    c = commit.controller
+    n = int(c.list_mask[e].sum())
+    eps, groups = c.list_episode[e, :n], c.list_group[e, :n]
+    assert set(eps.tolist()) == {0, 1, 2}
+    group_of = {ep: groups[eps == ep].unique().tolist() for ep in (0, 1, 2)}
+    assert group_of[0] == group_of[2] != group_of[1]
+    torch.manual_seed(1)
+    z = 0.3 * torch.randn(6, STATE_DIM)
+    edge = torch.full((6,), e)
+    with torch.no_grad():
+        _, _, mixed, _, _ = plain.controller.forward(z, None, edge)
+        _, _, one, lo, hi = c.forward(z, None, edge)
+        keep = c.committed_items(c.attention_logits(z, c.state_encoder(z), edge, c.list_actions[edge]),
+                                 c.list_mask[edge], edge)
+    assert ((mixed.abs() < 0.999).all())  # without commitment: both behaviours averaged
+    assert torch.allclose(one.abs(), torch.ones_like(one), atol=1e-5)  # with it: one behaviour's action
+    assert torch.equal(lo, hi)  # the clamp range is the kept group's (here a single action)
+    for row in range(6):
+        kept = c.list_group[e][keep[row]]
+        assert kept.unique().numel() == 1  # one group, and all of its items
+        assert int(keep[row].sum()) == int((c.list_group[e][c.list_mask[e]] == kept[0]).sum())
+    commit.train()  # training attends over whole lists, as before
+    with torch.no_grad():
+        _, _, trained, _, _ = c.forward(z, None, edge)
+    assert torch.allclose(trained, mixed)
+
+
+def test_trajectory_behaviour_groups_by_labels_else_symbols() -> None:
+    from lerobot_restruct.skeleton.episodes import trajectory_behaviour_groups
+
+    sk = make_skeleton()
+    assert trajectory_behaviour_groups(sk.trajectories) == {0: 0, 1: 1, 2: 0}  # branch b, c, b
+    for tr, first in zip(sk.trajectories, ("red", "red", "green"), strict=True):
+        tr.labels = [[first]] * 4 + [["red", "green"]] * (len(tr) - 4)
+    assert trajectory_behaviour_groups(sk.trajectories) == {0: 0, 1: 0, 2: 1}  # the labels' order wins
