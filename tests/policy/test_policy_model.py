@@ -519,6 +519,22 @@ def test_ready_configs_parse_as_lerobot_train_configs(task: str) -> None:
     assert cfg.dataset.repo_id == f"local/{task}" and cfg.policy.skeleton is None
 
 
+def test_camera_ready_config_is_the_measured_recipe() -> None:
+    """configs/policy/stack_cube_camera.json: the flags of the camera-only grid (BENCHMARKS.md)."""
+    import draccus
+    from lerobot.configs.train import TrainPipelineConfig
+
+    import lerobot_restruct  # noqa: F401  (registers the env types)
+
+    path = Path(__file__).parents[2] / "configs" / "policy" / "stack_cube_camera.json"
+    with draccus.config_type("json"):
+        cfg = draccus.parse(TrainPipelineConfig, str(path), args=[])
+    p = cfg.policy
+    assert isinstance(p, RestructConfig) and cfg.env.type == "stack_cube" and p.skeleton is None
+    assert (p.extraction.feature_type, p.extraction.image.with_state) == ("image", True)
+    assert (p.list_same_behaviour, p.attention_commit, cfg.steps) == (0.5, True, 1500)
+
+
 def test_image_inputs_go_through_the_cnn() -> None:
     sk = make_skeleton()
     cfg = _config(sk, image_channels=[4, 8], image_embed_dim=8, residual_init_scale=0.5)
