@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import draccus
@@ -11,7 +12,8 @@ from lerobot.configs.train import TrainPipelineConfig
 import lerobot_restruct  # noqa: F401  (registers the policy and env types)
 from lerobot_restruct.configs import CONFIG_DIR, policy_flags, ready_config
 
-TASKS = sorted(p.stem for p in CONFIG_DIR.glob("*.json"))
+CONFIGS = sorted(p.stem for p in CONFIG_DIR.glob("*.json"))  # the tasks' ready configs and their variants
+TASKS = sorted(c for c in CONFIGS if not any(c.startswith(t + "_") for t in CONFIGS if t != c))
 
 
 def test_every_task_has_a_ready_config_and_the_repo_link_points_at_them() -> None:
@@ -19,11 +21,19 @@ def test_every_task_has_a_ready_config_and_the_repo_link_points_at_them() -> Non
 
     assert TASKS == sorted(ENV_TASKS)
     repo_link = Path(__file__).parents[2] / "configs" / "policy"
-    assert sorted(p.stem for p in repo_link.glob("*.json")) == TASKS
+    stems = sorted(p.stem for p in repo_link.glob("*.json"))
+    assert stems == CONFIGS
+    assert set(TASKS) <= set(stems)
+    # Any other config is a variant of a task, named <task>_<variant>, for that task's env
+    # (stack_cube_camera.json: the same task from the camera).
+    for stem in set(stems) - set(TASKS):
+        task = next((t for t in TASKS if stem.startswith(t + "_")), None)
+        assert task is not None, f"{stem}.json is neither a task's ready config nor <task>_<variant>.json"
+        assert json.loads((repo_link / f"{stem}.json").read_text())["env"]["type"] == task
     assert (repo_link / "peg_insert.json").read_text() == (CONFIG_DIR / "peg_insert.json").read_text()
 
 
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", CONFIGS)
 def test_flags_give_the_same_policy_config_as_the_file(task: str) -> None:
     flags = policy_flags(task)
     assert not any(f.startswith(("--policy.type=", "--policy.device=", "--policy.scheduler_decay_steps="))
