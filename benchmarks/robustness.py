@@ -96,6 +96,12 @@ def _run_main(module: str, argv: list[str], log: Path) -> None:
         raise RuntimeError(f"{module} {' '.join(argv)} exited {code}; the end of {log}:\n{log.read_text()[-2000:]}")
 
 
+def _short_hash(value: object) -> str:
+    """The 8-hex-digit name of a folder or file suffix for a set of flags (stable across runs)."""
+    text = value if isinstance(value, str) else json.dumps(value)
+    return hashlib.sha1(text.encode()).hexdigest()[:8]
+
+
 def _int_list(text: str) -> list[int]:
     try:
         return [int(x) for x in text.split(",") if x.strip()]
@@ -123,12 +129,10 @@ class Grid:
         self.generate_args: list[str] = shlex.split(args.generate_args)
         # Evaluation flags change no training: the same runs, other result files (eval_<name>_<hash>.json).
         self.eval_args: list[str] = shlex.split(args.eval_args)
-        self.eval_suffix = (
-            "_" + hashlib.sha1(json.dumps(self.eval_args).encode()).hexdigest()[:8] if self.eval_args else ""
-        )
+        self.eval_suffix = "_" + _short_hash(self.eval_args) if self.eval_args else ""
         self.data = self.work / "data"
         if self.generate_args:  # other datasets (e.g. --pixels): their own folder, named by the flags
-            self.data = self.data / hashlib.sha1(json.dumps(self.generate_args).encode()).hexdigest()[:8]
+            self.data = self.data / _short_hash(self.generate_args)
         self.runs = self.work / "runs"
         if self.train_args or self.steer_args or self.generate_args:
             # Flags change the runs: their own folder, named by the flags, so a grid over flags resumes.
@@ -136,7 +140,7 @@ class Grid:
             if self.generate_args:  # (absent otherwise, so the folders of earlier grids keep their names)
                 named["generate_args"] = self.generate_args
             flags = json.dumps(named)
-            self.runs = self.runs / hashlib.sha1(flags.encode()).hexdigest()[:8]
+            self.runs = self.runs / _short_hash(flags)
             self.runs.mkdir(parents=True, exist_ok=True)
             (self.runs / "args.json").write_text(flags + "\n")
 

@@ -19,7 +19,7 @@ import torch
 from lerobot.envs.utils import preprocess_observation
 
 from lerobot_restruct.envs import get_task, make_env
-from lerobot_restruct.evaluate import load_policy
+from lerobot_restruct.evaluate import load_policy, reads_cameras
 
 
 def main() -> None:
@@ -37,8 +37,7 @@ def main() -> None:
 
     policy, pre, post = load_policy(args.policy_path)
     # A camera policy gets the env's frames, as lerobot-restruct eval decides it.
-    pixels = any(k.startswith("observation.image") for k in (policy.config.input_features or {}))
-    task, env = get_task(args.task), make_env(args.task, pixels=pixels)
+    task, env = get_task(args.task), make_env(args.task, pixels=reads_cameras(policy.config))
     edges = policy.skeleton.pmm.edges
     rec: dict[str, Any] = {}
     controller, logits = policy.controller.forward, policy.controller.attention_logits

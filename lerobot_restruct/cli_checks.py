@@ -244,6 +244,16 @@ def parse_seeds(text: str, flag: str = "--seeds") -> list[int]:
     return seeds
 
 
+def parse_bool(text: str) -> bool:
+    """An ``argparse`` type: ``true``/``false`` (also 1/0, yes/no, on/off; any case)."""
+    low = text.strip().lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {shorten(text)}")
+
+
 def int_at_least(low: int) -> Callable[[str], int]:
     """An ``argparse`` type: an integer ``>= low``."""
 

@@ -201,6 +201,7 @@ class RestructController(nn.Module):
             self.register_buffer(name, t, persistent=False)
         self.num_edges = len(skeleton.pmm.edges)
         self.num_list_episodes = int(tensors["list_episode"].max()) + 1  # list dropout's draw size
+        self.num_list_groups = int(tensors["list_group"].max()) + 2  # attention_commit's groups, 0: no group
 
     def features(self, batch: dict[str, Tensor]) -> Tensor:
         """The alphabet-normalised feature ``z`` ``[B, D]`` from the raw observations of ``batch``."""
@@ -275,7 +276,7 @@ class RestructController(nn.Module):
         """
         w = torch.softmax(logits.masked_fill(~mask, float("-inf")), dim=-1)
         group = self.list_group[edge] + 1  # 0: no group
-        mass = torch.zeros(w.shape[0], int(self.list_group.max()) + 2, dtype=w.dtype, device=w.device)
+        mass = torch.zeros(w.shape[0], self.num_list_groups, dtype=w.dtype, device=w.device)
         mass.scatter_add_(1, group, w)
         return (group == mass.argmax(1, keepdim=True)) & mask
 

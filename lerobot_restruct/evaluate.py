@@ -251,6 +251,11 @@ def resolve_preference(task: Any, preference: str | None) -> tuple[str | None, s
     return preference, preference, None
 
 
+def reads_cameras(config: Any) -> bool:
+    """Whether a policy config takes camera inputs, so that its env must render frames."""
+    return any(k.startswith("observation.image") for k in (config.input_features or {}))
+
+
 def rollout(
     policy: Any,
     pre: Any,
@@ -281,7 +286,7 @@ def rollout(
 
     task = get_task(task_name)
     if pixels is None:
-        pixels = any(k.startswith("observation.image") for k in (policy.config.input_features or {}))
+        pixels = reads_cameras(policy.config)
     jobs = [(s, i) for s in seeds for i in range(episodes_per_seed)]
     envs = [make_env(task_name, pixels=pixels) for _ in range(min(batch_size, len(jobs)))]
     records: list[EpisodeRecord] = []

@@ -14,6 +14,7 @@ from lerobot_restruct.cli_checks import (
     check_device,
     check_new_file,
     int_at_least,
+    parse_bool,
     parse_seeds,
     write_text_atomic,
 )
@@ -48,19 +49,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu")
     p.add_argument("--output", default=None, help="write the result as JSON here (a new file)")
     p.add_argument("--strip", default=None, help="draw the first episode as a strip of frames (PNG) here (a new file)")
-    p.add_argument("--policy.attention_commit", dest="attention_commit", default=None, type=_bool,
+    p.add_argument("--policy.attention_commit", dest="attention_commit", default=None, type=parse_bool,
                    help="restruct only: true/false sets the inference-time attention_commit on the loaded checkpoint "
                    "(attend over one behaviour group's items; default: the checkpoint's setting)")
     return p
-
-
-def _bool(text: str) -> bool:
-    low = text.strip().lower()
-    if low in ("true", "1", "yes"):
-        return True
-    if low in ("false", "0", "no"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
 def main(argv: list[str] | None = None) -> int:

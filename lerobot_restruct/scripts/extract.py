@@ -17,17 +17,9 @@ from dataclasses import is_dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from lerobot_restruct.cli_checks import parse_bool
 from lerobot_restruct.skeleton.extract.config import FLAT_KEYS, ExtractionConfig, settings
 from lerobot_restruct.skeleton.pmm import SkeletonError
-
-
-def _bool(text: str) -> bool:
-    low = text.lower()
-    if low in ("1", "true", "yes", "on"):
-        return True
-    if low in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
 
 
 def _seed(text: str) -> int:
@@ -94,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     settings = _setting_types(ExtractionConfig)
     aliases = {f"{group}.{name}": old for old, (group, name) in FLAT_KEYS.items()}
     for name, kind in settings.items():
-        parse = {bool: _bool, int: int, float: float, str: str}[kind]
+        parse = {bool: parse_bool, int: int, float: float, str: str}[kind]
         flags = [f"--extraction.{name}"] + ([f"--extraction.{aliases[name]}"] if name in aliases else [])
         p.add_argument(*flags, dest=f"x_{name}", type=parse, default=None, help=argparse.SUPPRESS)
     return p

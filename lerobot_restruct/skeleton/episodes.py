@@ -7,11 +7,12 @@ LeRobot's dataset classes.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from .pmm import SkeletonError
+from .pmm import SkeletonError, Trajectory
 
 
 @dataclass
@@ -112,7 +113,7 @@ def behaviour_signature(steps: list[frozenset[str]] | list[set[str]]) -> tuple[s
     return tuple(order)
 
 
-def trajectory_behaviour_groups(trajectories: list) -> dict[int, int]:
+def trajectory_behaviour_groups(trajectories: Sequence[Trajectory]) -> dict[int, int]:
     """Episode -> behaviour group id over a skeleton's representative ``trajectories``.
 
     Two trajectories are in one group when their :func:`behaviour_signature` is the same: over their

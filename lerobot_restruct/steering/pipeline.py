@@ -86,9 +86,8 @@ class SteerResult:
         if self.grounding is not None:
             lines += ["label grounding:"] + [f"  {ln}" for ln in self.grounding.lines()]
         if self.translation is not None:
-            splits = self.translation.refinements or [x for x in [self.translation.refinement] if x is not None]
-            lines.append("VLM refinement: " + (", then ".join(f"split {x.symbol} into {len(x.groups)}" for x in splits)
-                                               or "none"))
+            splits = ", then ".join(f"split {x.symbol} into {len(x.groups)}" for x in self.translation.refinements)
+            lines.append("VLM refinement: " + (splits or "none"))
             lines.append(f"VLM formula: {self.translation.formula_text}")
         lines.append(f"DFA: {self.dfa.num_states} states over {len(self.dfa.alphabet)} letters")
         base_pmm, pmm = self.base_skeleton.pmm, r.skeleton.pmm

@@ -54,7 +54,6 @@ class Translation:
         formula_text: the VLM's one-line formula, as it answered it.
         formula: that formula parsed (logic AST) over ``skeleton``'s alphabet.
         skeleton: the skeleton the formula is over (refined if query 1 said YES).
-        refinement: the first accepted split, or ``None`` (the paper's single query 1).
         refinements: every accepted split, in the order applied (one per YES of query 1).
         tries: requests made for query 1 and query 2.
         transcript: every (query, answer) exchanged, for the report.
@@ -63,10 +62,14 @@ class Translation:
     formula_text: str
     formula: Any
     skeleton: Skeleton
-    refinement: Refinement | None
+    refinements: list[Refinement] = field(default_factory=list)
     tries: dict[str, int] = field(default_factory=dict)
     transcript: list[tuple[str, str]] = field(default_factory=list)
-    refinements: list[Refinement] = field(default_factory=list)
+
+    @property
+    def refinement(self) -> Refinement | None:
+        """The first accepted split, or ``None`` (the paper's single query 1)."""
+        return self.refinements[0] if self.refinements else None
 
 
 class VLMTranslator:
@@ -238,10 +241,9 @@ class VLMTranslator:
             formula_text=answer_lines(text)[0],
             formula=parsed,
             skeleton=refined,
-            refinement=refinements[0] if refinements else None,
+            refinements=refinements,
             tries={"cluster refinement": tries1, "LTL translation": tries2},
             transcript=transcript,
-            refinements=refinements,
         )
 
     def _ask_refinement(
