@@ -213,7 +213,7 @@ def make_expert(spec: TaskSpec, env: gym.Env, mode: str, rng: np.random.Generato
 def _relative_terms(task: str, spec: TaskSpec) -> list[Any]:
     import sys
 
-    from ..skeleton.extract.features import diff, dot, keep  # lazy: the extraction package pulls torch
+    from ..skeleton.extract.features import diff, dot, keep, nearest  # lazy: the extraction package pulls torch
 
     mod = sys.modules[spec.env_class.__module__]
     tcp, e = [0, 1, 2], spec.state_dim  # environment_state starts after the robot state
@@ -252,10 +252,12 @@ def _relative_terms(task: str, spec: TaskSpec) -> list[Any]:
         return [diff("tcp_to_object", tcp, xyz(0)), diff("object_to_goal", xy(0), offset=mod.GOAL.tolist()),
                 diff("object_to_strip", xy(0), xy(3)), *common]
     if task == "can_sorting":
-        cans = {c: 3 * i for i, c in enumerate(mod.COLORS)}  # environment_state = red, green, blue can xyz
-        return [*(diff(f"tcp_to_{c}_can", tcp, xyz(k)) for c, k in cans.items()),
-                *(diff(f"{c}_can_to_{c}_bowl", xy(k), offset=mod.BOWL_XY[c].tolist()) for c, k in cans.items()),
-                *common]
+        # Factored (issue 20): where the gripper is (the bowls are fixed, so this says which bowl it goes to)
+        # and where the nearest can is from it, never which can. Per-can terms made the clusters encode which
+        # cans were already placed, so one carry bordered three clusters and "carry to the blue bowl" was a
+        # different symbol for each can (BENCHMARKS.md, "can_sorting: a factored alphabet").
+        cans = [xyz(3 * i) for i in range(len(mod.COLORS))]  # environment_state = red, green, blue can xyz
+        return [keep("tcp", tcp), nearest("tcp_to_nearest_can", tcp, cans), keep("opening", opening)]
     if task == "cone_cover":
         return [diff("tcp_to_cone1", tcp, xyz(0)), diff("tcp_to_cone2", tcp, xyz(3)),
                 *(diff(f"cone{i + 1}_to_{b}", xy(3 * i), offset=p.tolist())

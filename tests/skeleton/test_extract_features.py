@@ -15,11 +15,13 @@ from lerobot_restruct.skeleton.episodes import EpisodeArrays
 from lerobot_restruct.skeleton.extract import ExtractionConfig, extract
 from lerobot_restruct.skeleton.extract.config import EncoderConfig, RNNConfig
 from lerobot_restruct.skeleton.extract.features import (
+    FeatureTerm,
     RelativeFeatureMap,
     check_map_matches,
     diff,
     dot,
     keep,
+    nearest,
     read_feature_map,
     write_feature_map,
 )
@@ -72,6 +74,35 @@ def test_peg_insert_dot_terms_read_the_yaw_and_the_axes():
     np.testing.assert_allclose(f["peg_to_hole"], [0.2, 0.0, 0.07], atol=1e-6)
 
 
+def test_can_sorting_map_says_where_the_nearest_can_is_never_which():
+    # agent_pos = [x, y, z, opening, vx, vy, vz]; environment_state = red, green, blue can xyz
+    state = [0.0, 0.0, 0.1, 0.09, 0.0, 0.0, 0.0]
+    red, green, blue = [-0.12, -0.15, 0.04], [0.02, 0.01, 0.04], [-0.12, 0.15, 0.04]
+    f = _features("can_sorting", state, red + green + blue)
+    np.testing.assert_allclose(f["tcp_to_nearest_can"], [0.02, 0.01, -0.06], atol=1e-6)  # the green can
+    np.testing.assert_allclose(f["tcp"], [0.0, 0.0, 0.1], atol=1e-6)
+    np.testing.assert_allclose(f["opening"], [0.09], atol=1e-6)
+    # the same scene with the red and green cans' colours swapped gives the same features
+    g = _features("can_sorting", state, green + red + blue)
+    np.testing.assert_allclose(np.concatenate(list(g.values())), np.concatenate(list(f.values())), atol=1e-6)
+
+
+def test_nearest_term_in_torch_matches_numpy():
+    import torch
+
+    from lerobot_restruct.skeleton.extract.transform import FeatureTransform
+
+    fmap = RelativeFeatureMap(("observation.state",), (8,), (
+        nearest("to_nearest", [0, 1], [[2, 3], [4, 5], [6, 7]]), diff("to_last", [0, 1], [6, 7]), keep("k", [2]),
+    )).validate()
+    x = np.random.default_rng(0).normal(size=(64, 8)).astype(np.float32)
+    want = fmap.apply(x)
+    got = FeatureTransform(fmap, None)(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    objs = x[:, 2:8].reshape(64, 3, 2) - x[:, None, 0:2]
+    np.testing.assert_allclose(want[:, :2], objs[np.arange(64), np.linalg.norm(objs, axis=2).argmin(1)], atol=1e-6)
+
+
 def test_every_suite_task_declares_a_map_that_matches_its_dataset_layout():
     for task in RELATIVE_FEATURE_TASKS:
         spec = get_task(task)
@@ -89,6 +120,8 @@ def test_every_suite_task_declares_a_map_that_matches_its_dataset_layout():
         ([keep("a", [-1])], "outside the raw vector"),
         ([keep("a", [0]), keep("a", [1])], "used twice"),
         ([dot("a", [0], [9])], "outside"),
+        ([FeatureTerm("a", "nearest", (0, 1), (2, 3, 0))], "objects of len"),
+        ([FeatureTerm("a", "nearest", (0, 1))], "objects of len"),
         ([], "no terms"),
     ],
 )

@@ -16,16 +16,19 @@ generate`` writes it for the task suite, whose maps ``lerobot_restruct.envs.regi
         {"name": "tcp_to_red", "kind": "diff", "a": [0, 1, 2], "b": [9, 10, 11]},
         {"name": "red_to_goal", "kind": "diff", "a": [9, 10], "b": [-1, -1], "offset": [0.22, 0.0]},
         {"name": "opening", "kind": "keep", "a": [3]},
-        {"name": "axis_along_hole", "kind": "dot", "a": [12, 13], "b": [18, 19]}]}
+        {"name": "axis_along_hole", "kind": "dot", "a": [12, 13], "b": [18, 19]},
+        {"name": "tcp_to_nearest_can", "kind": "nearest", "a": [0, 1, 2], "b": [9, 10, 11, 12, 13, 14]}]}
 
 Each term adds components to the feature vector (indices are into ``x``):
 
 * ``diff``: ``x[b_j] + offset_j - x[a_j]`` per component ``j`` (the vector from ``a`` to ``b``; an index
   of ``-1`` reads as 0, so ``b = [-1, -1], offset = target`` is the vector to a fixed target);
 * ``keep``: ``x[a_j]`` (a raw value worth keeping, e.g. the gripper opening or a "done" flag);
-* ``dot``: ``sum_j x[a_j] * x[b_j]`` (one component; e.g. how well the peg's axis points into the hole).
-
-Everything but ``dot`` is affine in ``x``, so a policy can compute the features as ``x @ W + c``.
+* ``dot``: ``sum_j x[a_j] * x[b_j]`` (one component; e.g. how well the peg's axis points into the hole);
+* ``nearest``: ``b`` lists ``k`` objects of ``len(a)`` indices each; the vector from ``a`` to the nearest of
+  them (Euclidean), ``len(a)`` components. It says where *an* object is from the gripper without saying
+  which one, so a phase ("close on a can", "lift the held can") is one symbol whichever can it is: the
+  factored alphabet of ``can_sorting`` (which can is held is left to the skeleton's states and the labels).
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ import numpy as np
 from ..pmm import SkeletonError
 
 FEATURE_MAP_FILE = "restruct_features.json"
-TERM_KINDS = ("diff", "keep", "dot")
+TERM_KINDS = ("diff", "keep", "dot", "nearest")
 
 
 @dataclass(frozen=True)
@@ -116,6 +119,10 @@ class RelativeFeatureMap:
                 raise SkeletonError(f"{where}: 'a' lists no index")
             if t.kind in ("diff", "dot") and len(t.b) != len(t.a):
                 raise SkeletonError(f"{where}: 'a' and 'b' must have the same length, got {len(t.a)} and {len(t.b)}")
+            if t.kind == "nearest" and (not t.b or len(t.b) % len(t.a)):
+                raise SkeletonError(
+                    f"{where}: 'b' must list one or more objects of len(a) = {len(t.a)} indices each, got {len(t.b)}"
+                )
             if t.kind == "keep" and t.b:
                 raise SkeletonError(f"{where}: a keep term takes only 'a'")
             if t.offset and (t.kind != "diff" or len(t.offset) != len(t.a)):
@@ -147,6 +154,10 @@ class RelativeFeatureMap:
             elif t.kind == "diff":
                 off = np.asarray(t.offset or [0.0] * len(t.a), dtype=np.float64)
                 out.append(xp[:, list(t.b)] + off - a)
+            elif t.kind == "nearest":
+                objs = xp[:, list(t.b)].reshape(len(x), -1, len(t.a)) - a[:, None, :]
+                near = np.argmin((objs * objs).sum(-1), axis=1)
+                out.append(objs[np.arange(len(x)), near])
             else:
                 out.append((a * xp[:, list(t.b)]).sum(1, keepdims=True))
         return np.concatenate(out, axis=1).astype(np.float32)
@@ -205,6 +216,11 @@ def keep(name: str, a: Sequence[int]) -> FeatureTerm:
 def dot(name: str, a: Sequence[int], b: Sequence[int]) -> FeatureTerm:
     """A ``dot`` term."""
     return FeatureTerm(name, "dot", tuple(a), tuple(b))
+
+
+def nearest(name: str, a: Sequence[int], objects: Sequence[Sequence[int]]) -> FeatureTerm:
+    """A ``nearest`` term: from ``a`` to the nearest of ``objects`` (each as many indices as ``a``)."""
+    return FeatureTerm(name, "nearest", tuple(a), tuple(i for obj in objects for i in obj))
 
 
 def feature_map_path(root: str | Path) -> Path:

@@ -30,12 +30,14 @@ class FeatureTransform(nn.Module):
     def __init__(self, feature_map: RelativeFeatureMap | None, encoder_state: dict[str, Any] | None) -> None:
         super().__init__()
         self.feature_map = feature_map
-        self.terms: list[tuple[str, int, int]] = []  # (kind, start in the index tensors, size)
+        # (kind, start in idx_a, size, start in idx_b, size in idx_b); a nearest term's b holds k objects.
+        self.terms: list[tuple[str, int, int, int, int]] = []
         a, b, off = [], [], []
         for t in feature_map.terms if feature_map is not None else ():
-            self.terms.append((t.kind, len(a), len(t.a)))
+            tb = list(t.b) if t.b else [-1] * len(t.a)
+            self.terms.append((t.kind, len(a), len(t.a), len(b), len(tb)))
             a += list(t.a)
-            b += list(t.b) if t.b else [-1] * len(t.a)
+            b += tb
             off += list(t.offset) if t.offset else [0.0] * len(t.a)
         raw = feature_map.raw_dim if feature_map is not None else 0
         # index -1 reads the extra zero column (see RelativeFeatureMap.apply)
@@ -64,13 +66,17 @@ class FeatureTransform(nn.Module):
             xp = torch.cat([x, torch.zeros_like(x[:, :1])], dim=1)
             xa, xb = xp[:, self.idx_a], xp[:, self.idx_b]
             parts = []
-            for kind, s, n in self.terms:
+            for kind, s, n, sb, nb in self.terms:
                 if kind == "keep":
                     parts.append(xa[:, s : s + n])
                 elif kind == "diff":
-                    parts.append(xb[:, s : s + n] + self.offset[s : s + n] - xa[:, s : s + n])
+                    parts.append(xb[:, sb : sb + n] + self.offset[s : s + n] - xa[:, s : s + n])
+                elif kind == "nearest":
+                    objs = xb[:, sb : sb + nb].reshape(len(x), -1, n) - xa[:, None, s : s + n]
+                    near = (objs * objs).sum(-1).argmin(dim=1)
+                    parts.append(objs[torch.arange(len(x), device=x.device), near])
                 else:
-                    parts.append((xa[:, s : s + n] * xb[:, s : s + n]).sum(1, keepdim=True))
+                    parts.append((xa[:, s : s + n] * xb[:, sb : sb + n]).sum(1, keepdim=True))
             x = torch.cat(parts, dim=1)
         if self.encoder is not None:
             self.encoder.eval()
