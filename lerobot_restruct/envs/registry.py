@@ -210,7 +210,7 @@ def make_expert(spec: TaskSpec, env: gym.Env, mode: str, rng: np.random.Generato
 # observation.state + observation.environment_state (layouts: base.py's agent_pos, each env's docstring).
 
 
-def _relative_terms(task: str, spec: TaskSpec) -> list[Any]:
+def _relative_terms(task: str, spec: TaskSpec, variant: str) -> list[Any]:
     import sys
 
     from ..skeleton.extract.features import diff, dot, keep, nearest  # lazy: the extraction package pulls torch
@@ -252,12 +252,18 @@ def _relative_terms(task: str, spec: TaskSpec) -> list[Any]:
         return [diff("tcp_to_object", tcp, xyz(0)), diff("object_to_goal", xy(0), offset=mod.GOAL.tolist()),
                 diff("object_to_strip", xy(0), xy(3)), *common]
     if task == "can_sorting":
-        # Factored (issue 20): where the gripper is (the bowls are fixed, so this says which bowl it goes to)
-        # and where the nearest can is from it, never which can. Per-can terms made the clusters encode which
-        # cans were already placed, so one carry bordered three clusters and "carry to the blue bowl" was a
-        # different symbol for each can (BENCHMARKS.md, "can_sorting: a factored alphabet").
-        cans = [xyz(3 * i) for i in range(len(mod.COLORS))]  # environment_state = red, green, blue can xyz
-        return [keep("tcp", tcp), nearest("tcp_to_nearest_can", tcp, cans), keep("opening", opening)]
+        cans = {c: 3 * i for i, c in enumerate(mod.COLORS)}  # environment_state = red, green, blue can xyz
+        if variant == "factored":
+            # Where the gripper is (the bowls are fixed, so it says which bowl it goes to) and where the nearest
+            # can is from it, never which can: one carry is one symbol whichever can is held (issue 20). The
+            # default map's per-can terms make the clusters say which cans are already placed. Measured in
+            # BENCHMARKS.md, "can_sorting: a factored alphabet": the steered skeleton composes, the closed loop
+            # does not (the controller, which reads only these features, cannot tell which can it holds).
+            return [keep("tcp", tcp), nearest("tcp_to_nearest_can", tcp, [xyz(k) for k in cans.values()]),
+                    keep("opening", opening)]
+        return [*(diff(f"tcp_to_{c}_can", tcp, xyz(k)) for c, k in cans.items()),
+                *(diff(f"{c}_can_to_{c}_bowl", xy(k), offset=mod.BOWL_XY[c].tolist()) for c, k in cans.items()),
+                *common]
     if task == "cone_cover":
         return [diff("tcp_to_cone1", tcp, xyz(0)), diff("tcp_to_cone2", tcp, xyz(3)),
                 *(diff(f"cone{i + 1}_to_{b}", xy(3 * i), offset=p.tolist())
@@ -270,18 +276,34 @@ RELATIVE_FEATURE_TASKS = ("stack_cube", "peg_insert", "seq_push", "skill_chain",
                           "cone_cover")
 
 
-def relative_feature_map(task: str) -> Any:
-    """The task's ``RelativeFeatureMap`` (``lerobot_restruct.skeleton.extract.features``), validated."""
+# Maps other than a task's default, by task (``relative_feature_map(task, variant)``).
+RELATIVE_FEATURE_VARIANTS: dict[str, tuple[str, ...]] = {"can_sorting": ("factored",)}
+
+
+def relative_feature_map(task: str, variant: str = "default") -> Any:
+    """The task's ``RelativeFeatureMap`` (``lerobot_restruct.skeleton.extract.features``), validated.
+
+    ``variant`` names another map the task declares (``RELATIVE_FEATURE_VARIANTS``; ``write_relative_feature_map``
+    stores it in a dataset, ``generate`` writes the default).
+    """
     from ..skeleton.extract.features import RelativeFeatureMap
 
+    if variant != "default" and variant not in RELATIVE_FEATURE_VARIANTS.get(task, ()):
+        raise ValueError(
+            f"task {task!r} declares no relative-feature map {variant!r}; its maps: "
+            f"{['default', *RELATIVE_FEATURE_VARIANTS.get(task, ())]}"
+        )
     spec = get_task(task)
-    terms = _relative_terms(task, spec)
+    terms = _relative_terms(task, spec, variant)
     keys = ("observation.state", "observation.environment_state")
     return RelativeFeatureMap(keys, (spec.state_dim, spec.env_state_dim), tuple(terms)).validate()
 
 
-def write_relative_feature_map(root: str, task: str) -> Any:
-    """Store the task's relative-feature map in the dataset at ``root`` (for datasets generated before it)."""
+def write_relative_feature_map(root: str, task: str, variant: str = "default") -> Any:
+    """Store the task's relative-feature map (or its ``variant``) in the dataset at ``root``; returns the file.
+
+    For datasets generated before the map existed, or to extract ``feature_type="relative"`` on another map.
+    """
     from ..skeleton.extract.features import write_feature_map
 
-    return write_feature_map(root, relative_feature_map(task))
+    return write_feature_map(root, relative_feature_map(task, variant))

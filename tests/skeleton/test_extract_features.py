@@ -30,8 +30,8 @@ from lerobot_restruct.skeleton.extract.learned_encoder import load_state_featuri
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def _features(task: str, state: list[float], env_state: list[float]) -> dict[str, np.ndarray]:
-    fmap = relative_feature_map(task)
+def _features(task: str, state: list[float], env_state: list[float], variant: str = "default") -> dict[str, np.ndarray]:
+    fmap = relative_feature_map(task, variant)
     out = fmap.apply(np.asarray([state + env_state]))[0]
     names = fmap.names()
     assert len(out) == fmap.dim == len(names)
@@ -74,17 +74,24 @@ def test_peg_insert_dot_terms_read_the_yaw_and_the_axes():
     np.testing.assert_allclose(f["peg_to_hole"], [0.2, 0.0, 0.07], atol=1e-6)
 
 
-def test_can_sorting_map_says_where_the_nearest_can_is_never_which():
+def test_can_sorting_factored_map_says_where_the_nearest_can_is_never_which():
     # agent_pos = [x, y, z, opening, vx, vy, vz]; environment_state = red, green, blue can xyz
     state = [0.0, 0.0, 0.1, 0.09, 0.0, 0.0, 0.0]
     red, green, blue = [-0.12, -0.15, 0.04], [0.02, 0.01, 0.04], [-0.12, 0.15, 0.04]
-    f = _features("can_sorting", state, red + green + blue)
+    f = _features("can_sorting", state, red + green + blue, "factored")
     np.testing.assert_allclose(f["tcp_to_nearest_can"], [0.02, 0.01, -0.06], atol=1e-6)  # the green can
     np.testing.assert_allclose(f["tcp"], [0.0, 0.0, 0.1], atol=1e-6)
     np.testing.assert_allclose(f["opening"], [0.09], atol=1e-6)
     # the same scene with the red and green cans' colours swapped gives the same features
-    g = _features("can_sorting", state, green + red + blue)
+    g = _features("can_sorting", state, green + red + blue, "factored")
     np.testing.assert_allclose(np.concatenate(list(g.values())), np.concatenate(list(f.values())), atol=1e-6)
+    # the default map names each can, so there the swap changes the features
+    d, e = (_features("can_sorting", state, env) for env in (red + green + blue, green + red + blue))
+    assert not np.allclose(d["tcp_to_red_can"], e["tcp_to_red_can"])
+    with pytest.raises(ValueError, match="its maps: \\['default', 'factored'\\]"):
+        relative_feature_map("can_sorting", "per_can")
+    with pytest.raises(ValueError, match="its maps: \\['default'\\]"):
+        relative_feature_map("stack_cube", "factored")
 
 
 def test_nearest_term_in_torch_matches_numpy():
