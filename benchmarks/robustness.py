@@ -12,7 +12,8 @@ resumed or grown):
 
 1. ``lerobot-restruct generate --task T --episodes N --seed G``;
 2. ``lerobot-train --config_path=<the ready config of T> --seed=S --steps=... <--train_args>``;
-3. ``lerobot-restruct steer`` with the task's phi1 and phi2, over the task's labels (``--steer_args`` added);
+3. ``lerobot-restruct steer`` with the task's phi1 and phi2, over the task's labels (``--steer_args`` added); a
+   preference steering refuses (``SteeringError``: no plan satisfies it) is reported as refused, not as a failed run;
 4. ``lerobot-restruct eval``: the base policy's SR, and each steered policy's SRP on its preference.
 
 Steps 3 and 4 call the commands' ``main`` in this process (the same code and arguments, imported once).
@@ -96,6 +97,28 @@ def _run_main(module: str, argv: list[str], log: Path) -> None:
         raise RuntimeError(f"{module} {' '.join(argv)} exited {code}; the end of {log}:\n{log.read_text()[-2000:]}")
 
 
+def _steer_in_process(argv: list[str], log: Path) -> str | None:
+    """``lerobot-restruct steer argv`` in this process; the ``SteeringError`` message if the preference is refused.
+
+    A refusal (no plan satisfies the preference: can_sorting's phi1 on its state alphabet) is a result of the
+    method, reported in the table; any other error is a failure of the run.
+    """
+    import contextlib
+
+    from lerobot_restruct.scripts.steer import build_parser, run
+    from lerobot_restruct.steering.errors import SteeringError
+
+    args = build_parser().parse_args(argv)
+    with _IN_PROCESS, log.open("w") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+        print("lerobot-restruct steer " + " ".join(argv), flush=True)
+        try:
+            run(args)
+        except SteeringError as e:
+            print(f"refused: {type(e).__name__}: {e}", flush=True)
+            return f"{type(e).__name__}: {e}"
+    return None
+
+
 def _short_hash(value: object) -> str:
     """The 8-hex-digit name of a folder or file suffix for a set of flags (stable across runs)."""
     text = value if isinstance(value, str) else json.dumps(value)
@@ -157,8 +180,8 @@ class Grid:
                 _run(cmd, self.data / f"n{demos}_g{seed}.log")
         return root
 
-    def run(self, cell: Cell) -> dict[str, float]:
-        """Every stage of one cell; returns base SR and the steered SRPs (fractions)."""
+    def run(self, cell: Cell) -> dict[str, float | None]:
+        """Every stage of one cell; returns base SR and the steered SRPs (fractions; ``None``: refused)."""
         a = self.args
         data = self.dataset(cell.demos, cell.gen_seed)
         out = self.runs / f"n{cell.demos}_g{cell.gen_seed}_s{cell.train_seed}"
@@ -177,15 +200,19 @@ class Grid:
         from lerobot_restruct.envs import get_task
 
         task = get_task(self.task)
-        result: dict[str, float] = {}
+        result: dict[str, float | None] = {}
         policies = {"base": ckpt}
         for p in PREFS:
             target = out / p
+            refused = out / f"steer_{p}.refused"  # the steering error's message: a result, not a failure
+            if refused.exists():
+                result[p] = None
+                continue
             if not (target / "config.json").exists():
                 argv = [f"--policy.path={ckpt}", f"--preference={task.preferences[p].formula}", "--vocabulary=labels",
                         f"--output_dir={target}", *self.steer_args]
                 try:
-                    _run_main("lerobot_restruct.scripts.steer", argv, out / f"steer_{p}.log")
+                    why = _steer_in_process(argv, out / f"steer_{p}.log")
                 except Exception:  # noqa: BLE001  (seen once in a worker thread; the command itself is the reference)
                     import shutil
                     import traceback
@@ -193,6 +220,11 @@ class Grid:
                     (out / f"steer_{p}.inprocess_error.log").write_text(traceback.format_exc())
                     shutil.rmtree(target, ignore_errors=True)
                     _run([_tool("lerobot-restruct"), "steer", *argv], out / f"steer_{p}.log")
+                    why = None
+                if why is not None:
+                    refused.write_text(why + "\n")
+                    result[p] = None
+                    continue
             policies[p] = target
         seeds = ",".join(str(s) for s in a.eval_seeds)
         for name, path in policies.items():
@@ -210,9 +242,17 @@ class Grid:
         return result
 
 
-def _fmt(values: list[float]) -> str:
+def _pct(value: float | None) -> str:
+    return "refused" if value is None else f"{100 * value:5.1f}"
+
+
+def _fmt(values: list[float], refused: int = 0) -> str:
+    """Mean [min, max] in %, and how many runs refused the preference (steering found no plan)."""
+    if not values:
+        return f"refused ({refused} runs)"
     pct = [100 * v for v in values]
-    return f"{sum(pct) / len(pct):5.1f} [{min(pct):5.1f}, {max(pct):5.1f}]"
+    out = f"{sum(pct) / len(pct):5.1f} [{min(pct):5.1f}, {max(pct):5.1f}]"
+    return out + (f", {refused} refused" if refused else "")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -256,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
 
     grid = Grid(args)
     cells = [Cell(n, g, s) for n in args.demos for g in args.gen_seeds for s in args.train_seeds]
-    results: dict[Cell, dict[str, float] | str] = {}
+    results: dict[Cell, dict[str, float | None] | str] = {}
 
     def one(cell: Cell) -> None:
         try:
@@ -264,8 +304,8 @@ def main(argv: list[str] | None = None) -> int:
         except Exception as e:  # noqa: BLE001  (one failed cell must not stop the grid; it is reported)
             results[cell] = f"failed: {type(e).__name__}: {e}"
         r = results[cell]
-        line = r if isinstance(r, str) else (f"base SR {100 * r['base']:5.1f}  phi1 SRP {100 * r['phi1']:5.1f}  "
-                                             f"phi2 SRP {100 * r['phi2']:5.1f}  ({int(r['episodes'])} episodes each)")
+        line = r if isinstance(r, str) else (f"base SR {100 * r['base']:5.1f}  phi1 SRP {_pct(r['phi1'])}  "
+                                             f"phi2 SRP {_pct(r['phi2'])}  ({int(r['episodes'])} episodes each)")
         print(f"n={cell.demos:<4} gen seed {cell.gen_seed:<3} train seed {cell.train_seed}: {line}", flush=True)
 
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
@@ -282,7 +322,8 @@ def main(argv: list[str] | None = None) -> int:
         if not ok:
             print(f"{n:>5}  {0:>4}  (no run finished)")
             continue
-        cols = [_fmt([r[k] for r in ok]) for k in ("base", "phi1", "phi2")]
+        cols = [_fmt([r[k] for r in ok if r[k] is not None], sum(r[k] is None for r in ok))
+                for k in ("base", "phi1", "phi2")]
         print(f"{n:>5}  {len(ok):>4}  {cols[0]:>24}  {cols[1]:>20}  {cols[2]:>20}")
     return 1 if failed else 0
 
