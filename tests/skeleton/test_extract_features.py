@@ -101,6 +101,7 @@ def test_nearest_term_in_torch_matches_numpy():
 
     fmap = RelativeFeatureMap(("observation.state",), (8,), (
         nearest("to_nearest", [0, 1], [[2, 3], [4, 5], [6, 7]]), diff("to_last", [0, 1], [6, 7]), keep("k", [2]),
+        dot("d", [0, 1], [4, 5]), diff("to_fixed", [3], offset=[0.5]),
     )).validate()
     x = np.random.default_rng(0).normal(size=(64, 8)).astype(np.float32)
     want = fmap.apply(x)
