@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from lerobot.envs.utils import preprocess_observation
 
+from lerobot_restruct.cli_checks import parse_bool
 from lerobot_restruct.envs import get_task, make_env
 from lerobot_restruct.evaluate import load_policy, reads_cameras
 
@@ -33,9 +34,14 @@ def main() -> None:
                     help="also print the observation's environment_state (object poses, flags) before each step")
     ap.add_argument("--top", type=int, default=0,
                     help="also print the K most attended items of the active list as episode:frame(weight)")
+    ap.add_argument("--policy.attention_commit", dest="attention_commit", default=None, type=parse_bool,
+                    help="true/false: the inference-time attention_commit on the loaded checkpoint, as "
+                    "`lerobot-restruct eval --policy.attention_commit` sets it")
     args = ap.parse_args()
 
     policy, pre, post = load_policy(args.policy_path)
+    if args.attention_commit is not None:
+        policy.config.attention_commit = args.attention_commit
     # A camera policy gets the env's frames, as lerobot-restruct eval decides it.
     task, env = get_task(args.task), make_env(args.task, pixels=reads_cameras(policy.config))
     edges = policy.skeleton.pmm.edges
