@@ -44,6 +44,9 @@ def carry_distances(sk: Skeleton, episodes: list) -> None:
     can's carry frames with a carry frame of the second within the default junction threshold, and the
     TCP where they come nearest.
     """
+    if sk.meta.get("state_encoder") or sk.meta.get("image_encoder"):
+        print("\n(carry distances: only for state and relative skeletons; this one has an encoder)")
+        return
     x = np.concatenate([ep.observations for ep in episodes]).astype(np.float64)
     fmap = sk.meta.get("feature_map")
     feats = RelativeFeatureMap.from_dict(fmap).apply(x) if fmap else x

@@ -32,6 +32,7 @@ over data and training seeds", "avoid_strip (issue 19)"). ``--jobs`` runs that m
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import os
@@ -39,6 +40,7 @@ import shlex
 import subprocess
 import sys
 import threading
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from importlib import resources
@@ -79,19 +81,24 @@ def _run(cmd: list[str], log: Path) -> None:
 _IN_PROCESS = threading.Lock()
 
 
+@contextlib.contextmanager
+def _captured(log: Path, header: str) -> Iterator[None]:
+    """One in-process command at a time (they print through ``sys.stdout``), its output to ``log``."""
+    with _IN_PROCESS, log.open("w") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+        print(header, flush=True)
+        yield
+
+
 def _run_main(module: str, argv: list[str], log: Path) -> None:
     """``lerobot-restruct <command> argv`` in this process (``module.main``), its output to ``log``.
 
     On the shared 2-core box a fresh ``lerobot-restruct`` process spends minutes importing torch,
-    LeRobot and MuJoCo before a 20-second evaluation; the grid imports them once. One at a time
-    (the commands print through ``sys.stdout``).
+    LeRobot and MuJoCo before a 20-second evaluation; the grid imports them once.
     """
-    import contextlib
     import importlib
 
     main = importlib.import_module(module).main
-    with _IN_PROCESS, log.open("w") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
-        print(f"lerobot-restruct ({module}) " + " ".join(argv), flush=True)
+    with _captured(log, f"lerobot-restruct ({module}) " + " ".join(argv)):
         code = main(argv)
     if code != 0:
         raise RuntimeError(f"{module} {' '.join(argv)} exited {code}; the end of {log}:\n{log.read_text()[-2000:]}")
@@ -103,14 +110,11 @@ def _steer_in_process(argv: list[str], log: Path) -> str | None:
     A refusal (no plan satisfies the preference: can_sorting's phi1 on its state alphabet) is a result of the
     method, reported in the table; any other error is a failure of the run.
     """
-    import contextlib
-
     from lerobot_restruct.scripts.steer import build_parser, run
     from lerobot_restruct.steering.errors import SteeringError
 
     args = build_parser().parse_args(argv)
-    with _IN_PROCESS, log.open("w") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
-        print("lerobot-restruct steer " + " ".join(argv), flush=True)
+    with _captured(log, "lerobot-restruct steer " + " ".join(argv)):
         try:
             run(args)
         except SteeringError as e:
