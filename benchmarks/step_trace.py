@@ -37,11 +37,15 @@ def main() -> None:
     ap.add_argument("--policy.attention_commit", dest="attention_commit", default=None, type=parse_bool,
                     help="true/false: the inference-time attention_commit on the loaded checkpoint, as "
                     "`lerobot-restruct eval --policy.attention_commit` sets it")
+    ap.add_argument("--policy.clamp_items", dest="clamp_items", default=None, type=int,
+                    help="N: the inference-time clamp_items on the loaded checkpoint (RestructConfig.clamp_items)")
     args = ap.parse_args()
 
     policy, pre, post = load_policy(args.policy_path)
     if args.attention_commit is not None:
         policy.config.attention_commit = args.attention_commit
+    if args.clamp_items is not None:
+        policy.config.clamp_items = args.clamp_items
     # A camera policy gets the env's frames, as lerobot-restruct eval decides it.
     task, env = get_task(args.task), make_env(args.task, pixels=reads_cameras(policy.config))
     edges = policy.skeleton.pmm.edges

@@ -254,6 +254,16 @@ def parse_bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {shorten(text)}")
 
 
+def int_or_none_at_least(low: int) -> Callable[[str], int | None]:
+    """An ``argparse`` type: an integer ``>= low``, or ``none`` (any case) for ``None``."""
+    as_int = int_at_least(low)
+
+    def parse(text: str) -> int | None:
+        return None if text.strip().lower() == "none" else as_int(text)
+
+    return parse
+
+
 def int_at_least(low: int) -> Callable[[str], int]:
     """An ``argparse`` type: an integer ``>= low``."""
 

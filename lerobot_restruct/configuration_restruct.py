@@ -83,6 +83,11 @@ class RestructConfig(PreTrainedConfig):
             most of the attention weight, so that a list holding several behaviours at one observation is
             followed as one of them instead of averaged; training is unchanged (pair it with
             ``list_same_behaviour``, which trains on such lists).
+        clamp_items: at inference, the clamp's range is over the ``clamp_items`` most attended items (the
+            demonstrations' actions nearest ``z_t``), >= 1; ``None``: over the whole list, as in the paper. Then the
+            residual can refine the prior but not reverse it: on a steered list that keeps one mode, it cannot
+            pull the action back to what the other mode's demonstrations do at the same observation. Training
+            is unchanged.
         max_list_len: the most items the controller attends over per edge, >= 1; longer lists are
             subsampled evenly (deterministic).
         entry_lists: ``"own"``: an edge attends over its own items; ``"with_loop"``: an edge into a state
@@ -133,6 +138,7 @@ class RestructConfig(PreTrainedConfig):
     attention_temperature: float = 1.0
     attention_keys: AttentionKeys = "state_action"
     attention_commit: bool = False
+    clamp_items: int | None = None
     max_list_len: int = 256
     entry_lists: EntryLists = "own"
 
@@ -187,6 +193,8 @@ class RestructConfig(PreTrainedConfig):
             raise ValueError(f"max_list_len must be >= 1, got {self.max_list_len}")
         if not 0.0 <= self.list_dropout < 1.0:
             raise ValueError(f"list_dropout must be in [0, 1), got {self.list_dropout}")
+        if self.clamp_items is not None and (isinstance(self.clamp_items, bool) or self.clamp_items < 1):
+            raise ValueError(f"clamp_items must be an integer >= 1 or None (the whole list), got {self.clamp_items!r}")
         if not 0.0 <= self.list_same_behaviour <= 1.0:
             raise ValueError(f"list_same_behaviour must be in [0, 1], got {self.list_same_behaviour}")
         if self.resize_shape is not None:

@@ -258,6 +258,8 @@ class RestructController(nn.Module):
         a_raw = a_prt + self.residual(torch.cat(extra, dim=-1))
         if not self.config.use_attention_clamp:
             return a_raw, a_raw, a_prt, a_raw, a_raw
+        if self.config.clamp_items is not None and not self.training:
+            keep = self.attended_items(w, mask)
         if keep is None:
             lo, hi = self.list_min[edge], self.list_max[edge]
         else:
@@ -266,6 +268,12 @@ class RestructController(nn.Module):
             hi = acts.masked_fill(~keep[..., None], -big).amax(1)
         a = torch.maximum(torch.minimum(a_raw, hi), lo)
         return a, a_raw, a_prt, lo, hi
+
+    def attended_items(self, w: Tensor, mask: Tensor) -> Tensor:
+        """The ``clamp_items`` most attended items ``[B, L]`` of each row (attention weights ``w``)."""
+        k = min(int(self.config.clamp_items), w.shape[1])
+        top = w.masked_fill(~mask, -1.0).topk(k, dim=-1).indices
+        return torch.zeros_like(mask).scatter(1, top, True) & mask
 
     def committed_items(self, logits: Tensor, mask: Tensor, edge: Tensor) -> Tensor:
         """The items ``[B, L]`` of the one behaviour group that holds most of each row's attention weight.

@@ -419,12 +419,15 @@ def evaluate(
     policy: Any = None,
     strip_path: str | Path | None = None,
     attention_commit: bool | None = None,
+    clamp_items: int | None | str = "checkpoint",
 ) -> EvalResult:
     """Evaluate a checkpoint (or an already loaded ``(policy, pre, post)`` triple) on ``task``.
 
     ``attention_commit`` (a restruct policy only; ``None``: the checkpoint's) sets the inference-time
     ``RestructConfig.attention_commit`` on the loaded policy, so that one trained checkpoint is evaluated
-    both ways; the result's ``overrides`` records it.
+    both ways; the result's ``overrides`` records it. ``clamp_items`` likewise sets
+    ``RestructConfig.clamp_items`` (an int >= 1, or ``None``: the whole list); ``"checkpoint"`` keeps the
+    checkpoint's.
     """
     from lerobot_restruct.envs import get_task
 
@@ -455,6 +458,15 @@ def evaluate(
             raise EvalError(f"attention_commit is a restruct option; {policy_path} is a {policy.config.type!r} policy")
         policy.config.attention_commit = bool(attention_commit)
         overrides["attention_commit"] = bool(attention_commit)
+    if clamp_items != "checkpoint":
+        if getattr(policy.config, "type", None) != "restruct":
+            raise EvalError(f"clamp_items is a restruct option; {policy_path} is a {policy.config.type!r} policy")
+        if clamp_items is not None and (
+            isinstance(clamp_items, bool) or not isinstance(clamp_items, numbers.Integral) or clamp_items < 1
+        ):
+            raise EvalError(f"clamp_items must be an integer >= 1 or None (the whole list), got {clamp_items!r}")
+        policy.config.clamp_items = None if clamp_items is None else int(clamp_items)
+        overrides["clamp_items"] = policy.config.clamp_items
     t0 = time.perf_counter()
     records = rollout(
         policy, pre, post, task, list(seeds), episodes, formula, order, batch_size, progress=progress,

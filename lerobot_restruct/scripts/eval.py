@@ -14,6 +14,7 @@ from lerobot_restruct.cli_checks import (
     check_device,
     check_new_file,
     int_at_least,
+    int_or_none_at_least,
     parse_bool,
     parse_seeds,
     write_text_atomic,
@@ -52,6 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy.attention_commit", dest="attention_commit", default=None, type=parse_bool,
                    help="restruct only: true/false sets the inference-time attention_commit on the loaded checkpoint "
                    "(attend over one behaviour group's items; default: the checkpoint's setting)")
+    p.add_argument("--policy.clamp_items", dest="clamp_items", default=argparse.SUPPRESS,
+                   type=int_or_none_at_least(1),
+                   help="restruct only: N (>= 1) clamps each action to the range of the N most attended items, none "
+                   "to the whole list's (the inference-time clamp_items; default: the checkpoint's setting)")
     return p
 
 
@@ -66,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.strip is not None:
             check_new_file(args.strip, "--strip", make_parents=True)
         result = evaluate(args.policy_path, args.task, args.preference, args.episodes, seeds, args.batch_size,
-                          args.device, strip_path=args.strip, attention_commit=args.attention_commit)
+                          args.device, strip_path=args.strip, attention_commit=args.attention_commit,
+                          clamp_items=getattr(args, "clamp_items", "checkpoint"))
     except (EvalError, UsageError) as e:
         print(f"lerobot-restruct eval: error: {e}", file=sys.stderr)
         return 2

@@ -101,6 +101,8 @@ EVAL_CASES = [
     # (extra argv, what the message must name)
     (["--episodes=0"], ["--episodes", "must be >= 1"]),
     (["--policy.attention_commit=maybe"], ["--policy.attention_commit", "expected true or false"]),
+    (["--policy.clamp_items=0"], ["--policy.clamp_items", "must be >= 1"]),
+    (["--policy.clamp_items=some"], ["--policy.clamp_items"]),
     (["--episodes=-1"], ["--episodes", "must be >= 1"]),
     (["--batch_size=0"], ["--batch_size", "must be >= 1"]),
     (["--seeds="], ["--seeds is empty", "e.g. --seeds=0,1,2"]),
@@ -268,9 +270,14 @@ def test_eval_writes_a_new_output_and_accepts_env_type(checkpoint: Path, tmp_pat
     before = (checkpoint / "config.json").read_text()
     out = tmp_path / "commit.json"
     rc = eval_main([f"--policy.path={checkpoint}", "--task=stack_cube", "--episodes=1", "--seeds=0",
-                    "--batch_size=1", f"--output={out}", "--policy.attention_commit=true"])
+                    "--batch_size=1", f"--output={out}", "--policy.attention_commit=true", "--policy.clamp_items=16"])
     assert rc == 0, capsys.readouterr().err
-    assert json.loads(out.read_text())["overrides"] == {"attention_commit": True}
+    assert json.loads(out.read_text())["overrides"] == {"attention_commit": True, "clamp_items": 16}
+    out = tmp_path / "whole.json"
+    rc = eval_main([f"--policy.path={checkpoint}", "--task=stack_cube", "--episodes=1", "--seeds=0",
+                    "--batch_size=1", f"--output={out}", "--policy.clamp_items=none"])
+    assert rc == 0, capsys.readouterr().err
+    assert json.loads(out.read_text())["overrides"] == {"clamp_items": None}
     assert (checkpoint / "config.json").read_text() == before
 
 

@@ -588,6 +588,48 @@ def test_attention_commit_follows_one_behaviour_instead_of_averaging() -> None:
     assert torch.allclose(trained, mixed)
 
 
+def test_clamp_items_bounds_the_action_by_the_most_attended_items() -> None:
+    # Items whose actions rise along the list: the nearest items' range is narrow, the whole list's is not.
+    from lerobot_restruct.skeleton.pmm import ActionItem
+
+    sk = make_skeleton()
+    e = next(i for i, edge in enumerate(sk.pmm.edges) if edge.key == ("q0", "a", "q0"))
+    loop = sk.pmm.edges[e]
+    n_items = len(loop.actions)
+    loop.actions = [ActionItem([2.0 * j / (n_items - 1) - 1.0] * ACTION_DIM, it.episode, it.frame, it.feature)
+                    for j, it in enumerate(loop.actions)]
+    # A large residual, so that the clamp is what bounds the action.
+    whole, local = _policy(sk, residual_init_scale=3.0), _policy(sk, residual_init_scale=3.0, clamp_items=2)
+    c = local.controller
+    torch.manual_seed(2)
+    z = 0.3 * torch.randn(6, STATE_DIM)
+    edge = torch.full((6,), e)
+    with torch.no_grad():
+        a_w, raw_w, _, lo_w, hi_w = whole.controller.forward(z, None, edge)
+        a, raw, _, lo, hi = c.forward(z, None, edge)
+        logits = c.attention_logits(z, c.state_encoder(z), edge, c.list_actions[edge])
+    assert torch.allclose(raw, raw_w)  # same weights: only the range differs
+    assert torch.equal(lo_w, c.list_min[edge]) and torch.equal(hi_w, c.list_max[edge])
+    acts = c.list_actions[edge]
+    for row in range(6):
+        top = logits[row].masked_fill(~c.list_mask[e], float("-inf")).topk(2).indices
+        assert torch.equal(lo[row], acts[row, top].amin(0)) and torch.equal(hi[row], acts[row, top].amax(0))
+    assert ((a >= lo) & (a <= hi)).all()
+    assert ((hi - lo) < (hi_w - lo_w)).all()  # narrower than the whole list's range
+    assert not torch.allclose(a, a_w)
+    local.train()  # training clamps to the whole list, as before
+    with torch.no_grad():
+        _, _, _, lo_t, hi_t = c.forward(z, None, edge)
+    assert torch.equal(lo_t, lo_w) and torch.equal(hi_t, hi_w)
+    with_one = _policy(sk, clamp_items=10**6)  # more items than the list: the whole list
+    with torch.no_grad():
+        _, _, _, lo_1, hi_1 = with_one.controller.forward(z, None, edge)
+    assert torch.equal(lo_1, lo_w) and torch.equal(hi_1, hi_w)
+    for bad in (0, -3, True):
+        with pytest.raises(ValueError, match="clamp_items must be an integer >= 1"):
+            _config(sk, clamp_items=bad)
+
+
 def test_trajectory_behaviour_groups_by_labels_else_symbols() -> None:
     from lerobot_restruct.skeleton.episodes import trajectory_behaviour_groups
 
