@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import numbers
 import tempfile
 import threading
 from collections.abc import Iterator, Sequence
@@ -193,8 +194,7 @@ class RestructConfig(PreTrainedConfig):
             raise ValueError(f"max_list_len must be >= 1, got {self.max_list_len}")
         if not 0.0 <= self.list_dropout < 1.0:
             raise ValueError(f"list_dropout must be in [0, 1), got {self.list_dropout}")
-        if self.clamp_items is not None and (isinstance(self.clamp_items, bool) or self.clamp_items < 1):
-            raise ValueError(f"clamp_items must be an integer >= 1 or None (the whole list), got {self.clamp_items!r}")
+        check_clamp_items(self.clamp_items)
         if not 0.0 <= self.list_same_behaviour <= 1.0:
             raise ValueError(f"list_same_behaviour must be in [0, 1], got {self.list_same_behaviour}")
         if self.resize_shape is not None:
@@ -268,6 +268,12 @@ class RestructConfig(PreTrainedConfig):
                 "restruct needs at least one observation input: 'observation.state', "
                 "'observation.environment_state' or an image; the dataset provides none of them"
             )
+
+
+def check_clamp_items(value: Any) -> None:
+    """Raise ``ValueError`` unless ``value`` is a valid ``RestructConfig.clamp_items`` (an int >= 1, or ``None``)."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1):
+        raise ValueError(f"clamp_items must be an integer >= 1 or None (the whole list), got {value!r}")
 
 
 def check_retired_option(name: str, value: Any) -> None:

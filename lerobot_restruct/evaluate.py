@@ -461,10 +461,12 @@ def evaluate(
     if clamp_items != "checkpoint":
         if getattr(policy.config, "type", None) != "restruct":
             raise EvalError(f"clamp_items is a restruct option; {policy_path} is a {policy.config.type!r} policy")
-        if clamp_items is not None and (
-            isinstance(clamp_items, bool) or not isinstance(clamp_items, numbers.Integral) or clamp_items < 1
-        ):
-            raise EvalError(f"clamp_items must be an integer >= 1 or None (the whole list), got {clamp_items!r}")
+        from lerobot_restruct.configuration_restruct import check_clamp_items
+
+        try:
+            check_clamp_items(clamp_items)
+        except ValueError as e:
+            raise EvalError(str(e)) from None
         policy.config.clamp_items = None if clamp_items is None else int(clamp_items)
         overrides["clamp_items"] = policy.config.clamp_items
     t0 = time.perf_counter()

@@ -6,6 +6,7 @@ import json
 import logging
 import math
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from lerobot_restruct.configuration_restruct import RestructConfig
 from lerobot_restruct.modeling_restruct import RestructPolicy
 from lerobot_restruct.policy_skeleton import load_skeleton_from_path
 from lerobot_restruct.skeleton import Skeleton, SkeletonError, behaviour_signature
+from lerobot_restruct.skeleton.pmm import ActionItem
 from lerobot_restruct.skeleton.tracker import PMMTracker
 
 torch.set_num_threads(1)
@@ -550,16 +552,27 @@ def test_image_inputs_go_through_the_cnn() -> None:
     assert a1.shape == (2, ACTION_DIM) and not torch.equal(a1, a2)
 
 
-def test_attention_commit_follows_one_behaviour_instead_of_averaging() -> None:
-    # The shared start edge holds both branches' items; give them opposite actions (a fixed scene's first
-    # frames look alike in both stacking orders, BENCHMARKS.md "Camera-only stack_cube, the fix").
-    from lerobot_restruct.skeleton.pmm import ActionItem
-
+def _start_loop_acting(action_of: Callable[[int, int, ActionItem], list[float]]) -> tuple[Skeleton, int]:
+    """``make_skeleton()`` whose start self-loop's item ``j`` of ``n`` acts ``action_of(j, n, item)``; and its id."""
     sk = make_skeleton()
     e = next(i for i, edge in enumerate(sk.pmm.edges) if edge.key == ("q0", "a", "q0"))
     loop = sk.pmm.edges[e]
-    loop.actions = [ActionItem([-1.0, -1.0] if it.episode == 1 else [1.0, 1.0], it.episode, it.frame, it.feature)
-                    for it in loop.actions]
+    n = len(loop.actions)
+    loop.actions = [ActionItem(action_of(j, n, it), it.episode, it.frame, it.feature)
+                    for j, it in enumerate(loop.actions)]
+    return sk, e
+
+
+def _rows_on(edge_id: int, seed: int, rows: int = 6) -> tuple[torch.Tensor, torch.Tensor]:
+    """``rows`` random normalised features near the origin, all on edge ``edge_id``."""
+    torch.manual_seed(seed)
+    return 0.3 * torch.randn(rows, STATE_DIM), torch.full((rows,), edge_id)
+
+
+def test_attention_commit_follows_one_behaviour_instead_of_averaging() -> None:
+    # The shared start edge holds both branches' items; give them opposite actions (a fixed scene's first
+    # frames look alike in both stacking orders, BENCHMARKS.md "Camera-only stack_cube, the fix").
+    sk, e = _start_loop_acting(lambda j, n, it: [-1.0, -1.0] if it.episode == 1 else [1.0, 1.0])
     plain, commit = _policy(sk), _policy(sk, attention_commit=True)
     c = commit.controller
     n = int(c.list_mask[e].sum())
@@ -567,9 +580,7 @@ def test_attention_commit_follows_one_behaviour_instead_of_averaging() -> None:
     assert set(eps.tolist()) == {0, 1, 2}
     group_of = {ep: groups[eps == ep].unique().tolist() for ep in (0, 1, 2)}
     assert group_of[0] == group_of[2] != group_of[1]
-    torch.manual_seed(1)
-    z = 0.3 * torch.randn(6, STATE_DIM)
-    edge = torch.full((6,), e)
+    z, edge = _rows_on(e, seed=1)
     with torch.no_grad():
         _, _, mixed, _, _ = plain.controller.forward(z, None, edge)
         _, _, one, lo, hi = c.forward(z, None, edge)
@@ -590,20 +601,11 @@ def test_attention_commit_follows_one_behaviour_instead_of_averaging() -> None:
 
 def test_clamp_items_bounds_the_action_by_the_most_attended_items() -> None:
     # Items whose actions rise along the list: the nearest items' range is narrow, the whole list's is not.
-    from lerobot_restruct.skeleton.pmm import ActionItem
-
-    sk = make_skeleton()
-    e = next(i for i, edge in enumerate(sk.pmm.edges) if edge.key == ("q0", "a", "q0"))
-    loop = sk.pmm.edges[e]
-    n_items = len(loop.actions)
-    loop.actions = [ActionItem([2.0 * j / (n_items - 1) - 1.0] * ACTION_DIM, it.episode, it.frame, it.feature)
-                    for j, it in enumerate(loop.actions)]
+    sk, e = _start_loop_acting(lambda j, n, it: [2.0 * j / (n - 1) - 1.0] * ACTION_DIM)
     # A large residual, so that the clamp is what bounds the action.
     whole, local = _policy(sk, residual_init_scale=3.0), _policy(sk, residual_init_scale=3.0, clamp_items=2)
     c = local.controller
-    torch.manual_seed(2)
-    z = 0.3 * torch.randn(6, STATE_DIM)
-    edge = torch.full((6,), e)
+    z, edge = _rows_on(e, seed=2)
     with torch.no_grad():
         a_w, raw_w, _, lo_w, hi_w = whole.controller.forward(z, None, edge)
         a, raw, _, lo, hi = c.forward(z, None, edge)
@@ -621,9 +623,9 @@ def test_clamp_items_bounds_the_action_by_the_most_attended_items() -> None:
     with torch.no_grad():
         _, _, _, lo_t, hi_t = c.forward(z, None, edge)
     assert torch.equal(lo_t, lo_w) and torch.equal(hi_t, hi_w)
-    with_one = _policy(sk, clamp_items=10**6)  # more items than the list: the whole list
+    with_all = _policy(sk, clamp_items=10**6)  # more items than the list: the whole list
     with torch.no_grad():
-        _, _, _, lo_1, hi_1 = with_one.controller.forward(z, None, edge)
+        _, _, _, lo_1, hi_1 = with_all.controller.forward(z, None, edge)
     assert torch.equal(lo_1, lo_w) and torch.equal(hi_1, hi_w)
     for bad in (0, -3, True):
         with pytest.raises(ValueError, match="clamp_items must be an integer >= 1"):
