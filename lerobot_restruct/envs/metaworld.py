@@ -16,11 +16,13 @@ features are the ones ``lerobot-eval`` hands a policy:
 The expert reads MetaWorld's raw 39-dimensional observation (object and goal positions), which the policy
 never sees. Only successful episodes are kept: a failed one is replaced by the next seed (counted in the
 summary), and frames end at the step that succeeded (``MetaworldEnv`` ends the episode there too).
+``meta/metaworld_render.json`` records whether shadows were rendered (``LEROBOT_RESTRUCT_METAWORLD_SHADOWS``).
 MetaWorld 3.0.0 needs the MuJoCo 4 shim of :mod:`.metaworld_compat`, applied on import.
 """
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -36,6 +38,7 @@ FPS = 80  # LeRobot's MetaworldEnv config (lerobot.envs.configs.MetaworldEnv.fps
 STATE_NAMES = ["hand_x", "hand_y", "hand_z", "gripper"]
 ACTION_NAMES = ["dx", "dy", "dz", "grip"]
 EVAL_IMAGE_SIZE = (480, 480)  # what MetaworldEnv renders, and lerobot-eval feeds a policy
+RENDER_INFO = "meta/metaworld_render.json"  # how generate rendered the frames (shadows on or off)
 MAX_ATTEMPTS_FACTOR = 3  # give up when this many times the requested episodes failed
 
 
@@ -182,6 +185,7 @@ def generate_dataset(
     if len(image_size) != 2 or min(int(s) for s in image_size) < 8:
         raise ValueError(f"image_size must be (height, width), both >= 8, got {tuple(image_size)}")
     image_size = (int(image_size[0]), int(image_size[1]))
+    metaworld_compat.shadows_enabled()  # a bad LEROBOT_RESTRUCT_METAWORLD_SHADOWS is refused before any work
     root = check_new_root(root)
     datasets.disable_progress_bars()  # one bar per saved episode would drown ours
     env = make_env(name)
@@ -218,6 +222,9 @@ def generate_dataset(
                 bar.update(1)
             bar.close()
             ds.finalize()
+            # How the frames were rendered: evaluation must render them the same way (metaworld_compat).
+            render = {"shadows": metaworld_compat.shadows_enabled(), "rendered_size": list(EVAL_IMAGE_SIZE)}
+            (Path(tmp) / RENDER_INFO).write_text(json.dumps(render, indent=2) + "\n")
     finally:
         env.close()
     if progress and failures:

@@ -17,6 +17,13 @@ plugin costs nothing when MetaWorld is never used.
 (LeRobot's ``_LazyAsyncVectorEnv``), which do not inherit this process's patches; :func:`install` adds
 this module to the forkserver's preload list, so every worker has the hook before it imports MetaWorld.
 Importing this module installs the shim (that is what the forkserver preload relies on).
+
+**Shadows.** A MetaWorld frame costs ~0.2-0.6 s with MuJoCo's software EGL, two thirds of it the shadow pass
+(BENCHMARKS.md, "where a frame's render time goes"). With ``LEROBOT_RESTRUCT_METAWORLD_SHADOWS=off`` in the
+environment, every ``SawyerXYZEnv.render`` first switches the lights' shadows off, in this process and in
+lerobot-eval's workers (which inherit the environment), for ``generate --env metaworld`` and ``lerobot-eval``
+alike. A policy must be evaluated on frames rendered as its training frames were: set it for both or neither.
+Unset or ``on``, frames are rendered as MetaWorld renders them.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ import importlib.machinery
 import importlib.util
 import inspect
 import logging
+import os
 import sys
 import textwrap
 from types import ModuleType
@@ -40,8 +48,25 @@ EXPECTED_SOURCE_SHA256 = "ca396758a0e6dd0373a8e0e8f43cde7a6542c82a01c8dff6a4b53b
 # The weld reset metaworld 3.0.0 writes: anchor, relpos, relquat (identity, w = -1), torquescale 5.
 WELD_RESET = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 5.0)
 PATCH_MARKER = "__restruct_mujoco4_compat__"
+SHADOWS_ENV = "LEROBOT_RESTRUCT_METAWORLD_SHADOWS"
+SHADOWS_MARKER = "__restruct_shadows_switch__"
+_ON, _OFF = ("on", "1", "true", "yes"), ("off", "0", "false", "no")
 
 _installed = False
+_weld_shim_active = False
+
+
+def shadows_enabled() -> bool:
+    """Whether MetaWorld frames are rendered with shadows: ``LEROBOT_RESTRUCT_METAWORLD_SHADOWS`` (default on)."""
+    value = os.environ.get(SHADOWS_ENV, "on").strip().lower()
+    if value in _ON:
+        return True
+    if value in _OFF:
+        return False
+    raise ValueError(
+        f"{SHADOWS_ENV}={os.environ[SHADOWS_ENV]!r} is not a switch: set it to 'on' (MetaWorld's rendering, the "
+        "default) or 'off' (no shadow pass, ~3x faster on a CPU), the same for recording and evaluation"
+    )
 
 
 def needs_shim() -> bool:
@@ -73,8 +98,35 @@ def reset_mocap_welds(self: Any) -> None:
 setattr(reset_mocap_welds, PATCH_MARKER, True)
 
 
+def patch_shadows(module: ModuleType) -> bool:
+    """Make ``SawyerXYZEnv.render`` honour :func:`shadows_enabled`; returns whether the switch is in place.
+
+    Read at each frame, not once: it costs microseconds, and an env's own model is switched whatever
+    reloads or edits it. With shadows on the model is left as MetaWorld compiled it.
+    """
+    env_class = getattr(module, "SawyerXYZEnv", None)
+    original = getattr(env_class, "render", None)
+    if original is None:
+        logger.warning("metaworld %s has no SawyerXYZEnv.render; shadows cannot be switched", _metaworld_version())
+        return False
+    if getattr(original, SHADOWS_MARKER, False):
+        return True
+
+    def render(self: Any, *args: Any, **kwargs: Any) -> Any:
+        if not shadows_enabled():
+            self.model.light_castshadow[:] = False
+        return original(self, *args, **kwargs)
+
+    setattr(render, SHADOWS_MARKER, True)
+    env_class.render = render
+    return True
+
+
 def patch_module(module: ModuleType) -> bool:
-    """Patch ``metaworld.sawyer_xyz_env`` in place; returns whether the shim is (now) active."""
+    """Patch ``metaworld.sawyer_xyz_env`` in place; returns whether the weld shim is (now) active."""
+    patch_shadows(module)
+    if not needs_shim():
+        return False
     base = getattr(module, "SawyerMocapBase", None)
     original = getattr(base, "reset_mocap_welds", None)
     if original is None:
@@ -143,21 +195,27 @@ def _add_forkserver_preload() -> None:
 
 
 def install() -> bool:
-    """Apply the shim once (now, or when MetaWorld is imported); ``False``: not needed, or left alone (logged)."""
-    global _installed
+    """Install the patches once (now, or when MetaWorld is imported).
+
+    Returns whether the weld shim is (or, once MetaWorld is imported, will be) applied: ``False`` when MuJoCo
+    does not need it, MetaWorld is not installed, or its function is not the one the shim was written for
+    (logged). The shadow switch is installed whenever MetaWorld is.
+    """
+    global _installed, _weld_shim_active
     if _installed:
-        return True
-    if not needs_shim():
+        return _weld_shim_active
+    if importlib.util.find_spec("metaworld") is None:
         return False
     module = sys.modules.get(TARGET_MODULE)
     if module is not None:
-        if not patch_module(module):
-            return False
-    elif not any(isinstance(f, _PatchOnImport) for f in sys.meta_path):
-        sys.meta_path.insert(0, _PatchOnImport())
+        _weld_shim_active = patch_module(module)
+    else:
+        _weld_shim_active = needs_shim()
+        if not any(isinstance(f, _PatchOnImport) for f in sys.meta_path):
+            sys.meta_path.insert(0, _PatchOnImport())
     _add_forkserver_preload()
     _installed = True
-    return True
+    return _weld_shim_active
 
 
 install()

@@ -13,6 +13,7 @@ import time
 
 from lerobot_restruct.cli_checks import UsageError, check_new_folder, float_in, int_at_least
 from lerobot_restruct.envs import metaworld as metaworld_gen
+from lerobot_restruct.envs import metaworld_compat
 from lerobot_restruct.envs.generate import DEFAULT_NOISE, generate_dataset
 from lerobot_restruct.envs.registry import TASKS
 
@@ -151,6 +152,11 @@ def _generate_metaworld(parser: argparse.ArgumentParser, args: argparse.Namespac
         print(f"lerobot-restruct generate: error: {e}; nothing was written", file=sys.stderr)
         return 1
     print(f"wrote {args.episodes} metaworld {task} demonstrations to {root} in {time.perf_counter() - t0:.1f} s")
+    if not metaworld_compat.shadows_enabled():
+        print(
+            f"rendered without shadows ({metaworld_compat.SHADOWS_ENV}=off): evaluate with the same setting, "
+            f"e.g. {metaworld_compat.SHADOWS_ENV}=off lerobot-eval --env.type=metaworld ..."
+        )
     return 0
 
 

@@ -8,6 +8,7 @@ written, the resize, and that only successful episodes are kept.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -78,11 +79,45 @@ def test_shim_leaves_an_unknown_metaworld_function_alone(caplog: pytest.LogCaptu
     assert "not the 3.0.0 function" in caplog.text and "left unpatched" in caplog.text
 
 
+def test_shadow_switch_reads_on_and_off_and_refuses_anything_else(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(metaworld_compat.SHADOWS_ENV, raising=False)
+    assert metaworld_compat.shadows_enabled() is True  # unset: MetaWorld's own rendering
+    for value, enabled in (("off", False), ("OFF", False), ("0", False), ("on", True), ("1", True)):
+        monkeypatch.setenv(metaworld_compat.SHADOWS_ENV, value)
+        assert metaworld_compat.shadows_enabled() is enabled, value
+    monkeypatch.setenv(metaworld_compat.SHADOWS_ENV, "dim")
+    with pytest.raises(ValueError, match="LEROBOT_RESTRUCT_METAWORLD_SHADOWS='dim' is not a switch.*'on'.*'off'"):
+        metaworld_compat.shadows_enabled()
+
+
+@pytest.mark.gl
+def test_shadows_off_renders_the_same_scene_without_the_shadow_pass(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The switch is read at each frame; ``lerobot-eval`` and ``generate`` render through the same method."""
+    monkeypatch.delenv(metaworld_compat.SHADOWS_ENV, raising=False)
+    env = mw.make_env(FAST_TASK)
+    try:
+        env.reset(seed=3)
+        model = env._env.model
+        assert model.light_castshadow.any(), "MetaWorld's scene has a light that casts shadows"
+        with_shadows = env.render().astype(np.int16)
+        monkeypatch.setenv(metaworld_compat.SHADOWS_ENV, "off")
+        without = env.render().astype(np.int16)
+        assert not model.light_castshadow.any()
+        change = np.abs(with_shadows - without)
+        # The shadows are gone (pixels changed), the scene is the same (most pixels are not).
+        assert change.max() > 30 and (change.max(axis=2) > 0).mean() < 0.9
+    finally:
+        env.close()
+
+
 # Run by ``exec`` in the child: a function of this module would import this module, and with it the shim,
 # in the child itself; the child must get the shim from the forkserver's preload alone, as LeRobot's do.
 CHILD_CODE = f"""
 import metaworld.sawyer_xyz_env as sawyer
-queue.put(bool(getattr(sawyer.SawyerMocapBase.reset_mocap_welds, {metaworld_compat.PATCH_MARKER!r}, False)))
+queue.put(
+    bool(getattr(sawyer.SawyerMocapBase.reset_mocap_welds, {metaworld_compat.PATCH_MARKER!r}, False))
+    and bool(getattr(sawyer.SawyerXYZEnv.render, {metaworld_compat.SHADOWS_MARKER!r}, False))
+)
 """
 
 
@@ -178,6 +213,29 @@ def test_generate_writes_what_lerobot_eval_feeds_a_policy(cheap_rendering: None,
     # Both episodes end at the scripted policy's success (MetaworldEnv stops there), well before 500 steps.
     lengths = [int(ep["length"]) for ep in ds.meta.episodes]
     assert all(5 < n < 200 for n in lengths), lengths
+    assert json.loads((root / mw.RENDER_INFO).read_text()) == {"shadows": True, "rendered_size": [480, 480]}
+
+
+@pytest.mark.gl
+def test_generate_without_shadows_says_so_in_the_dataset_and_the_output(
+    cheap_rendering: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv(metaworld_compat.SHADOWS_ENV, "off")
+    root = tmp_path / "mw"
+    argv = ["--env", "metaworld", "--task", FAST_TASK, "--episodes", "1", "--root", str(root), "--image-size", "8", "8"]
+    assert generate_cli.main(argv) == 0
+    assert json.loads((root / mw.RENDER_INFO).read_text())["shadows"] is False
+    assert "LEROBOT_RESTRUCT_METAWORLD_SHADOWS=off lerobot-eval" in capsys.readouterr().out
+
+
+def test_generate_refuses_a_bad_shadow_switch_before_writing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv(metaworld_compat.SHADOWS_ENV, "maybe")
+    root = tmp_path / "mw"
+    assert generate_cli.main(["--env", "metaworld", "--task", FAST_TASK, "--episodes", "1", "--root", str(root)]) == 2
+    assert "is not a switch" in capsys.readouterr().err
+    assert not root.exists() and list(tmp_path.iterdir()) == []
 
 
 def test_generate_rejects_an_unknown_task_and_the_suite_only_flags(
