@@ -105,7 +105,7 @@ def main() -> None:
                     [str(BIN / "lerobot-train"), *METHOD_ARGS[method], f"--dataset.repo_id=local/metaworld_{task}",
                      f"--dataset.root={root}", "--policy.device=cpu", "--policy.push_to_hub=false",
                      f"--steps={args.steps}", f"--batch_size={args.batch_size}", f"--save_freq={args.steps}",
-                     f"--seed={args.seed}", "--num_workers=0", "--eval_freq=0", "--wandb.enable=false",
+                     f"--seed={args.seed}", "--num_workers=0", "--wandb.enable=false",
                      f"--output_dir={out / 'train'}"],
                     out / "train.log", env,
                 ), 1,
