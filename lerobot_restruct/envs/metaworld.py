@@ -24,12 +24,15 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from . import metaworld_compat
+from .generate import labels_to_multihot
+from .metaworld_modes import LABELS, MODES, MULTIMODAL_TASKS, WaypointExpert, check_modes
 
 metaworld_compat.install()
 
@@ -70,8 +73,18 @@ def check_task(task: str) -> str:
     return name
 
 
-def dataset_features(image_size: tuple[int, int]) -> dict[str, dict[str, Any]]:
-    """The dataset's features: the keys and shapes ``lerobot-eval --env.type=metaworld`` gives a policy."""
+def dataset_features(image_size: tuple[int, int], with_modes: bool = False) -> dict[str, dict[str, Any]]:
+    """The dataset's features: the keys and shapes ``lerobot-eval --env.type=metaworld`` gives a policy.
+
+    ``with_modes``: also the suite's ``labels`` (multi-hot over :data:`.metaworld_modes.LABELS`) and
+    ``expert_mode`` columns, which are not ``observation.*`` keys and so no policy's input.
+    """
+    extra: dict[str, dict[str, Any]] = {}
+    if with_modes:
+        extra = {
+            "labels": {"dtype": "float32", "shape": (len(LABELS),), "names": list(LABELS)},
+            "expert_mode": {"dtype": "int64", "shape": (1,), "names": None},
+        }
     return {
         "observation.image": {
             "dtype": "image",
@@ -80,6 +93,7 @@ def dataset_features(image_size: tuple[int, int]) -> dict[str, dict[str, Any]]:
         },
         "observation.state": {"dtype": "float32", "shape": (len(STATE_NAMES),), "names": STATE_NAMES},
         "action": {"dtype": "float32", "shape": (len(ACTION_NAMES),), "names": ACTION_NAMES},
+        **extra,
     }
 
 
@@ -105,10 +119,18 @@ def resize_frame(frame: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
     return (out * 255.0).round().to(torch.uint8).permute(1, 2, 0).numpy()
 
 
-def rollout_expert(env: Any, seed: int, noise: float, image_size: tuple[int, int]) -> dict[str, Any]:
+def rollout_expert(
+    env: Any,
+    seed: int,
+    noise: float,
+    image_size: tuple[int, int],
+    mode: str | None = None,
+) -> dict[str, Any]:
     """One scripted episode through ``env``: frames (observation before action ``t``, action ``t``), success.
 
-    The expert acts on MetaWorld's raw observation, caught where ``MetaworldEnv`` formats it.
+    The expert acts on MetaWorld's raw observation, caught where ``MetaworldEnv`` formats it. With ``mode``
+    (a task of :data:`.metaworld_modes.MULTIMODAL_TASKS`) it first passes that mode's waypoint, and every
+    frame carries its ``labels`` (multi-hot over :data:`.metaworld_modes.LABELS`).
     """
     raw: dict[str, np.ndarray] = {}
     format_raw_obs = env._format_raw_obs
@@ -121,20 +143,26 @@ def rollout_expert(env: Any, seed: int, noise: float, image_size: tuple[int, int
     rng = np.random.default_rng([seed, 7])
     frames: list[dict[str, np.ndarray]] = []
     success = False
+    scripted = env.expert_policy.get_action
+    modes = MULTIMODAL_TASKS[env.task] if mode is not None else None
+    expert = scripted if modes is None else WaypointExpert(modes, mode, scripted)
     try:
         obs, _ = env.reset(seed=seed)
         for _ in range(env._max_episode_steps):
-            action = np.asarray(env.expert_policy.get_action(raw["obs"]), dtype=np.float32)
+            labels = None if modes is None else modes.labels(raw["obs"])
+            action = np.asarray(expert(raw["obs"]), dtype=np.float32)
             if noise > 0:
                 action = action + rng.normal(0.0, noise, size=action.shape).astype(np.float32)
             action = np.clip(action, -1.0, 1.0)
-            frames.append(
-                {
-                    "observation.image": resize_frame(obs["pixels"], image_size),
-                    "observation.state": np.asarray(obs["agent_pos"], dtype=np.float32),
-                    "action": action,
-                }
-            )
+            frame = {
+                "observation.image": resize_frame(obs["pixels"], image_size),
+                "observation.state": np.asarray(obs["agent_pos"], dtype=np.float32),
+                "action": action,
+            }
+            if labels is not None:
+                frame["labels"] = labels_to_multihot(labels, LABELS)
+                frame["expert_mode"] = np.array([MODES.index(mode)], dtype=np.int64)
+            frames.append(frame)
             obs, _, terminated, truncated, info = env.step(action)
             if info.get("is_success", False):
                 success = True
@@ -155,6 +183,7 @@ def generate_dataset(
     noise: float = 0.0,
     repo_id: str | None = None,
     progress: bool = True,
+    modes: Sequence[str] | None = None,
 ) -> Path:
     """Record ``episodes`` successful scripted MetaWorld episodes of ``task`` into a new dataset at ``root``.
 
@@ -167,6 +196,9 @@ def generate_dataset(
         noise: standard deviation of Gaussian noise added to the scripted actions (then clipped to [-1, 1]).
         repo_id: dataset repo id; default ``local/metaworld_<task>``.
         progress: show a progress bar.
+        modes: demonstrate these modes of a two-moded task (:mod:`.metaworld_modes`), equally often in turn
+            (episode ``i`` does ``modes[i % len(modes)]``), with per-frame ``labels`` and ``expert_mode``;
+            ``None``: MetaWorld's scripted policy alone, no labels.
 
     Returns:
         The dataset root.
@@ -185,6 +217,8 @@ def generate_dataset(
     if len(image_size) != 2 or min(int(s) for s in image_size) < 8:
         raise ValueError(f"image_size must be (height, width), both >= 8, got {tuple(image_size)}")
     image_size = (int(image_size[0]), int(image_size[1]))
+    if modes is not None:
+        check_modes(name, list(modes))
     metaworld_compat.shadows_enabled()  # a bad LEROBOT_RESTRUCT_METAWORLD_SHADOWS is refused before any work
     root = check_new_root(root)
     datasets.disable_progress_bars()  # one bar per saved episode would drown ours
@@ -195,7 +229,7 @@ def generate_dataset(
             ds = LeRobotDataset.create(
                 repo_id=repo_id or f"local/metaworld_{name}",
                 fps=FPS,
-                features=dataset_features(image_size),
+                features=dataset_features(image_size, with_modes=modes is not None),
                 root=tmp,
                 robot_type="sawyer",
                 use_videos=False,
@@ -206,14 +240,16 @@ def generate_dataset(
                 while True:
                     # Seeds derived from (seed, episode, attempt): a failed attempt does not shift later episodes.
                     ep_seed = int(np.random.default_rng([seed, i, attempt]).integers(0, 2**31 - 1))
-                    result = rollout_expert(env, ep_seed, noise, image_size)
+                    mode = None if modes is None else modes[i % len(modes)]
+                    result = rollout_expert(env, ep_seed, noise, image_size, mode)
                     if result["success"]:
                         break
                     failures += 1
                     attempt += 1
                     if failures > MAX_ATTEMPTS_FACTOR * episodes:
                         raise RuntimeError(
-                            f"MetaWorld's scripted policy failed {failures} times on {name} (noise {noise}); "
+                            f"MetaWorld's scripted policy failed {failures} times on {name} (noise {noise}, "
+                            f"mode {mode}); "
                             "lower --noise or choose another task"
                         )
                 for frame in result["frames"]:

@@ -13,7 +13,7 @@ import time
 
 from lerobot_restruct.cli_checks import UsageError, check_new_folder, float_in, int_at_least
 from lerobot_restruct.envs import metaworld as metaworld_gen
-from lerobot_restruct.envs import metaworld_compat
+from lerobot_restruct.envs import metaworld_compat, metaworld_modes
 from lerobot_restruct.envs.generate import DEFAULT_NOISE, generate_dataset
 from lerobot_restruct.envs.registry import TASKS
 
@@ -49,7 +49,9 @@ def main(argv: list[str] | None = None) -> int:
             "      --modes red_on_green=0.8 green_on_red=0.2\n"
             "  lerobot-restruct generate --task cone_cover --episodes 50 --root data/cone_px --pixels\n"
             "  lerobot-restruct generate --task stack_cube --episodes 50 --root data/stack_vid --pixels --video\n"
-            "  lerobot-restruct generate --env metaworld --task button-press-v3 --episodes 20 --root data/mw_button"
+            "  lerobot-restruct generate --env metaworld --task button-press-v3 --episodes 20 --root data/mw_button\n"
+            "  lerobot-restruct generate --env metaworld --task button-press-v3 --episodes 40 --root data/mw_sides \\\n"
+            "      --modes left right"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -75,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
         "--modes",
         nargs="+",
         default=None,
-        help="modes to demonstrate, equally often (NAME ...), or a weighted mix (NAME=W ...)",
+        help="modes to demonstrate, equally often (NAME ...), or a weighted mix (NAME=W ...); with --env metaworld "
+        "the two-moded tasks' left / right (the hand passes beside the object first; stores labels)",
     )
     p.add_argument(
         "--noise",
@@ -122,11 +125,15 @@ def main(argv: list[str] | None = None) -> int:
 def _generate_metaworld(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     """``--env metaworld``: record MetaWorld's scripted policy through LeRobot's ``MetaworldEnv``."""
     # --pixels is implied (MetaworldEnv always has a camera); these two have no MetaWorld meaning here.
-    for flag, given in (("--modes", args.modes), ("--video", args.video)):
-        if given:
-            parser.error(f"{flag} is not supported with --env metaworld (one scripted mode; camera stored in parquet)")
+    if args.video:
+        parser.error("--video is not supported with --env metaworld (the camera is stored in parquet)")
+    modes = _parse_modes(args.modes)
+    if isinstance(modes, dict):
+        parser.error("--modes with weights is not supported with --env metaworld; give mode names (left right)")
     try:
         task = metaworld_gen.check_task(args.task)
+        if modes is not None:
+            metaworld_modes.check_modes(task, modes)
         check_new_folder(args.root, "--root")
     except ModuleNotFoundError as e:
         print(f"lerobot-restruct generate: {e}", file=sys.stderr)
@@ -144,6 +151,7 @@ def _generate_metaworld(parser: argparse.ArgumentParser, args: argparse.Namespac
             image_size=tuple(args.image_size),
             noise=0.0 if args.noise is None else args.noise,
             repo_id=args.repo_id,
+            modes=modes,
         )
     except (FileExistsError, ValueError, RuntimeError) as e:
         print(f"lerobot-restruct generate: {e}", file=sys.stderr)

@@ -25,7 +25,7 @@ pytest.importorskip(
 import mujoco  # noqa: E402
 
 from lerobot_restruct.envs import metaworld as mw  # noqa: E402
-from lerobot_restruct.envs import metaworld_compat  # noqa: E402
+from lerobot_restruct.envs import metaworld_compat, metaworld_modes  # noqa: E402
 from lerobot_restruct.scripts import generate as generate_cli  # noqa: E402
 
 FAST_TASK = "handle-press-v3"  # the scripted policy solves it in ~35 steps, the fewest frames to render
@@ -269,3 +269,81 @@ def test_missing_metaworld_says_which_extra_to_install(monkeypatch: pytest.Monke
     monkeypatch.setitem(sys.modules, "metaworld", None)  # import metaworld -> ModuleNotFoundError
     with pytest.raises(ModuleNotFoundError, match=r"MetaWorld is not installed.*\.\[metaworld\]"):
         mw.lerobot_metaworld()
+
+
+# --- the two-moded MetaWorld task (metaworld_modes) ---------------------------------------------------------
+
+
+def _raw_obs(hand: tuple[float, float, float], obj: tuple[float, float, float]) -> np.ndarray:
+    """A 39-dimensional MetaWorld observation with the hand at ``[0:3]`` and the object at ``[4:7]``."""
+    raw = np.zeros(39)
+    raw[0:3], raw[4:7] = hand, obj
+    return raw
+
+
+def test_side_labels_hold_only_well_beside_the_object() -> None:
+    spec = metaworld_modes.MULTIMODAL_TASKS["button-press-v3"]
+    obj = (0.05, 0.88, 0.115)
+    assert spec.labels(_raw_obs((0.05 - spec.margin - 0.01, 0.6, 0.2), obj)) == {"hand_left_of_object"}
+    assert spec.labels(_raw_obs((0.05 + spec.margin + 0.01, 0.6, 0.2), obj)) == {"hand_right_of_object"}
+    assert spec.labels(_raw_obs((0.05 - spec.margin + 0.01, 0.6, 0.2), obj)) == frozenset()
+    # At the start the hand is at x 0 and the button's x is in [-0.1, 0.1]: neither label may hold there.
+    for x in (-0.1, 0.0, 0.1):
+        assert spec.labels(_raw_obs((0.0, 0.4, 0.2), (x, 0.88, 0.115))) == frozenset()
+
+
+def test_waypoint_expert_goes_beside_the_object_then_hands_over_to_the_scripted_policy() -> None:
+    spec = metaworld_modes.MULTIMODAL_TASKS["button-press-v3"]
+    scripted = np.array([0.3, 0.3, 0.3, -1.0], dtype=np.float32)
+    for mode, sign in (("left", -1.0), ("right", 1.0)):
+        expert = metaworld_modes.WaypointExpert(spec, mode, lambda raw: scripted)
+        obj = (0.02, 0.88, 0.115)
+        first = expert(_raw_obs((0.0, 0.4, 0.2), obj))
+        assert np.sign(first[0]) == sign and first[1] > 0 and first[3] == -1.0  # towards the side, the grip kept
+        assert expert.waypoint is not None and expert.waypoint[0] == pytest.approx(0.02 + sign * spec.side)
+        at_waypoint = (float(expert.waypoint[0]), float(expert.waypoint[1]), 0.2)
+        np.testing.assert_array_equal(expert(_raw_obs(at_waypoint, obj)), scripted)
+        np.testing.assert_array_equal(expert(_raw_obs((0.0, 0.4, 0.2), obj)), scripted)  # handed over for good
+    with pytest.raises(ValueError, match="unknown mode 'up'"):
+        metaworld_modes.WaypointExpert(spec, "up", lambda raw: scripted)
+
+
+@pytest.mark.gl
+def test_generate_two_modes_stores_labels_that_judge_the_preferences(cheap_rendering: None, tmp_path: Path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_restruct.envs.preferences import satisfies
+
+    root = tmp_path / "mw"
+    argv = ["--env", "metaworld", "--task", "button-press-v3", "--episodes", "2", "--root", str(root)]
+    assert generate_cli.main([*argv, "--image-size", "8", "8", "--modes", "left", "right"]) == 0
+    ds = LeRobotDataset("local/metaworld_button-press-v3", root=root)
+    assert ds.meta.features["labels"]["names"] == list(metaworld_modes.LABELS)
+    assert "labels" not in ds.meta.features.get("observation.state", {})  # labels are no policy input
+    episodes = np.asarray(ds.hf_dataset["episode_index"])
+    labels = np.stack([np.asarray(row) for row in ds.hf_dataset["labels"]])
+    modes = np.asarray(ds.hf_dataset["expert_mode"]).ravel()
+    prefs = metaworld_modes.MULTIMODAL_TASKS["button-press-v3"].preferences
+    for episode, mode in ((0, "left"), (1, "right")):
+        rows = labels[episodes == episode]
+        assert set(modes[episodes == episode]) == {metaworld_modes.MODES.index(mode)}
+        assert not rows[0].any()  # no side label at the start
+        trace = [{n for n, v in zip(metaworld_modes.LABELS, row, strict=True) if v} for row in rows]
+        assert satisfies(prefs["phi1"].formula, trace) is (mode == "left")
+        assert satisfies(prefs["phi2"].formula, trace) is (mode == "right")
+
+
+def test_generate_refuses_modes_a_metaworld_task_does_not_have(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = tmp_path / "mw"
+    base = ["--env", "metaworld", "--episodes", "1", "--root", str(root)]
+    assert generate_cli.main([*base, "--task", FAST_TASK, "--modes", "left", "right"]) == 2
+    assert f"{FAST_TASK!r} has no demonstrated modes" in capsys.readouterr().err
+    assert generate_cli.main([*base, "--task", "button-press-v3", "--modes", "left", "up"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown modes ['up']" in err and "valid modes: ['left', 'right']" in err
+    with pytest.raises(SystemExit):
+        generate_cli.main([*base, "--task", "button-press-v3", "--modes", "left=0.7", "right=0.3"])
+    assert "with weights is not supported" in capsys.readouterr().err
+    assert not root.exists()
