@@ -95,6 +95,32 @@ def _skeleton_labels(config: Any, skeleton: Any = None) -> set[str]:
     return {label for row in (table or {}).values() for label in row}
 
 
+def task_spec(name: str) -> Any:
+    """The spec of a suite task, or of a two-moded MetaWorld task (``metaworld-button-press-v3``).
+
+    ``KeyError`` listing both kinds for an unknown name.
+    """
+    from lerobot_restruct.envs import TASKS, get_task
+    from lerobot_restruct.envs import metaworld_modes as mw_modes
+
+    if mw_modes.is_metaworld_task(name):
+        return mw_modes.task_spec(name)
+    if name not in TASKS:
+        metaworld = sorted(mw_modes.EVAL_PREFIX + t for t in mw_modes.MULTIMODAL_TASKS)
+        raise KeyError(f"unknown task {name!r}; valid tasks: {sorted(TASKS)}, and in LeRobot's MetaWorld {metaworld}")
+    return get_task(name)
+
+
+def make_task_env(name: str, pixels: bool) -> Any:
+    """A task's env for a rollout: the suite's, or LeRobot's ``MetaworldEnv`` with labels (always renders)."""
+    from lerobot_restruct.envs import make_env
+    from lerobot_restruct.envs import metaworld_modes as mw_modes
+
+    if mw_modes.is_metaworld_task(name):
+        return mw_modes.LabelledMetaworldEnv(name)
+    return make_env(name, pixels=pixels)
+
+
 def policy_task_mismatch(config: Any, task: Any, skeleton: Any = None) -> list[str]:
     """What makes a policy (its config, and its skeleton if it has one) unfit for ``task``; empty if it fits.
 
@@ -102,9 +128,7 @@ def policy_task_mismatch(config: Any, task: Any, skeleton: Any = None) -> list[s
     with the task's, observation inputs the task's env does not provide, and the labels of the
     skeleton's label table (what preferences are grounded with) with the task's labels.
     """
-    from lerobot_restruct.envs import get_task
-
-    spec = get_task(task) if isinstance(task, str) else task
+    spec = task_spec(task) if isinstance(task, str) else task
     problems = []
     inputs = dict(getattr(config, "input_features", None) or {})
     want = {"observation.state": (spec.state_dim,), "observation.environment_state": (spec.env_state_dim,)}
@@ -133,9 +157,9 @@ def check_policy_fits_task(config: Any, task: Any, skeleton: Any = None) -> None
     ``eval`` calls it before the first step; a ``lerobot-eval`` path can call it with the policy's
     config and the ``--env.type``. The message lists the suite tasks the policy does fit.
     """
-    from lerobot_restruct.envs import TASKS, get_task
+    from lerobot_restruct.envs import TASKS
 
-    spec = get_task(task) if isinstance(task, str) else task
+    spec = task_spec(task) if isinstance(task, str) else task
     problems = policy_task_mismatch(config, spec, skeleton)
     if not problems:
         return
@@ -281,14 +305,13 @@ def rollout(
     from lerobot.envs.utils import preprocess_observation
     from tqdm import tqdm
 
-    from lerobot_restruct.envs import get_task, make_env
     from lerobot_restruct.envs.preferences import satisfies
 
-    task = get_task(task_name)
+    task = task_spec(task_name)
     if pixels is None:
         pixels = reads_cameras(policy.config)
     jobs = [(s, i) for s in seeds for i in range(episodes_per_seed)]
-    envs = [make_env(task_name, pixels=pixels) for _ in range(min(batch_size, len(jobs)))]
+    envs = [make_task_env(task_name, pixels) for _ in range(min(batch_size, len(jobs)))]
     records: list[EpisodeRecord] = []
     bar = tqdm(total=len(jobs), desc=f"eval {task_name}", disable=not progress, leave=False)
     with contextlib.ExitStack() as cleanup:
@@ -429,10 +452,8 @@ def evaluate(
     ``RestructConfig.clamp_items`` (an int >= 1, or ``None``: the whole list); ``"checkpoint"`` keeps the
     checkpoint's.
     """
-    from lerobot_restruct.envs import get_task
-
     try:
-        spec = get_task(task)
+        spec = task_spec(task)
     except (KeyError, ValueError) as e:
         raise EvalError(str(e.args[0] if isinstance(e, KeyError) and e.args else e)) from None
     seeds = list(seeds)

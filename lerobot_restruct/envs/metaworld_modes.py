@@ -22,10 +22,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from .registry import Preference
+from .registry import Preference, TaskSpec
 
 MODES = ("left", "right")
 LABELS = ("hand_left_of_object", "hand_right_of_object")
@@ -119,3 +120,82 @@ class WaypointExpert:
         # MetaWorld's ``policies.policy.move``: a proportional step, clipped by the env to [-1, 1].
         action[:3] = np.clip((self.waypoint - hand) * self.spec.gain, -1.0, 1.0)
         return action
+
+
+EVAL_PREFIX = "metaworld-"  # ``lerobot-restruct eval --task=metaworld-button-press-v3``: LeRobot's task name
+
+
+def is_metaworld_task(name: str) -> bool:
+    """Whether ``name`` names a two-moded MetaWorld task for ``lerobot-restruct eval`` (``metaworld-<task>``)."""
+    return name.startswith(EVAL_PREFIX) and name.removeprefix(EVAL_PREFIX) in MULTIMODAL_TASKS
+
+
+def task_spec(name: str) -> TaskSpec:
+    """A :class:`~.registry.TaskSpec` for evaluating on a two-moded MetaWorld task (``metaworld-<task>``).
+
+    It is not registered in the suite (``TASKS``): its env is LeRobot's ``MetaworldEnv``
+    (:class:`LabelledMetaworldEnv`), built by ``lerobot-restruct eval``; its demonstrations come from
+    ``generate --env metaworld --modes``.
+    """
+    from .metaworld import ACTION_NAMES, FPS, STATE_NAMES, check_task, lerobot_metaworld
+
+    task = check_task(name.removeprefix(EVAL_PREFIX))
+    spec = check_modes(task, list(MODES))
+    return TaskSpec(
+        name=EVAL_PREFIX + task,
+        description=lerobot_metaworld().TASK_DESCRIPTIONS[task],
+        labels=list(LABELS),
+        modes=list(MODES),
+        preferences=dict(spec.preferences),
+        fps=FPS,
+        max_episode_steps=MAX_EPISODE_STEPS,
+        expert_factory=WaypointExpert,
+        state_dim=len(STATE_NAMES),
+        env_state_dim=0,
+        action_dim=len(ACTION_NAMES),
+    )
+
+
+MAX_EPISODE_STEPS = 500  # LeRobot's MetaworldEnv: MT1 environments always have max_path_length 500
+
+
+class LabelledMetaworldEnv:
+    """LeRobot's ``MetaworldEnv`` (as lerobot-eval builds it) whose ``info["labels"]`` are the task labels.
+
+    The labels are computed from MetaWorld's raw observation after every reset and step, as ``generate``
+    computes the stored ones, so a rollout is judged on the same labels the demonstrations carry.
+    ``info["is_success"]`` is MetaWorld's. Observations are ``MetaworldEnv``'s (``pixels``, ``agent_pos``).
+    """
+
+    def __init__(self, name: str) -> None:
+        from .metaworld import check_task, make_env
+
+        self.task = check_task(name.removeprefix(EVAL_PREFIX))
+        self.modes = check_modes(self.task, list(MODES))
+        self.env = make_env(self.task)
+        self._raw: np.ndarray | None = None
+        format_raw_obs = self.env._format_raw_obs
+
+        def keep_raw(raw_obs: np.ndarray) -> Any:
+            self._raw = np.asarray(raw_obs, dtype=np.float64).copy()
+            return format_raw_obs(raw_obs)
+
+        self.env._format_raw_obs = keep_raw  # this instance only
+
+    def _labels(self) -> list[str]:
+        assert self._raw is not None, "no observation yet: reset the env first"
+        return sorted(self.modes.labels(self._raw))
+
+    def reset(self, seed: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed)
+        return obs, {**info, "labels": self._labels()}
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, {**info, "labels": self._labels()}
+
+    def render(self) -> np.ndarray:
+        return self.env.render()
+
+    def close(self) -> None:
+        self.env.close()

@@ -347,3 +347,33 @@ def test_generate_refuses_modes_a_metaworld_task_does_not_have(
         generate_cli.main([*base, "--task", "button-press-v3", "--modes", "left=0.7", "right=0.3"])
     assert "with weights is not supported" in capsys.readouterr().err
     assert not root.exists()
+
+
+def test_eval_knows_the_two_moded_metaworld_task_and_names_it_when_a_task_is_unknown() -> None:
+    from lerobot_restruct.evaluate import task_spec
+
+    spec = task_spec("metaworld-button-press-v3")
+    assert spec.labels == list(metaworld_modes.LABELS) and set(spec.preferences) == {"phi1", "phi2"}
+    assert (spec.state_dim, spec.env_state_dim, spec.action_dim) == (4, 0, 4)
+    assert (
+        spec.max_episode_steps == 500
+        and spec.description == mw.lerobot_metaworld().TASK_DESCRIPTIONS["button-press-v3"]
+    )
+    with pytest.raises(KeyError, match=r"unknown task 'metaworld-drawer-open-v3'.*'metaworld-button-press-v3'"):
+        task_spec("metaworld-drawer-open-v3")  # a MetaWorld task, but not a two-moded one
+
+
+@pytest.mark.gl
+def test_labelled_metaworld_env_reports_the_side_the_hand_is_on(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(metaworld_compat.SHADOWS_ENV, "off")  # a third of the render time; labels do not look
+    env = metaworld_modes.LabelledMetaworldEnv("metaworld-button-press-v3")
+    try:
+        obs, info = env.reset(seed=5)
+        assert info["labels"] == [] and set(obs) == {"pixels", "agent_pos"}
+        for _ in range(40):  # full speed towards -x: 1 cm a step, past the button's left by more than the margin
+            obs, _, terminated, truncated, info = env.step(np.array([-1.0, 0.0, 0.0, 0.0], dtype=np.float32))
+            if info["labels"]:
+                break
+        assert info["labels"] == ["hand_left_of_object"] and not info["is_success"]
+    finally:
+        env.close()
