@@ -19,8 +19,7 @@ import torch
 from lerobot.envs.utils import preprocess_observation
 
 from lerobot_restruct.cli_checks import parse_bool
-from lerobot_restruct.envs import get_task, make_env
-from lerobot_restruct.evaluate import load_policy, reads_cameras
+from lerobot_restruct.evaluate import load_policy, make_task_env, reads_cameras, task_spec
 
 
 def main() -> None:
@@ -47,7 +46,8 @@ def main() -> None:
     if args.clamp_items is not None:
         policy.config.clamp_items = args.clamp_items
     # A camera policy gets the env's frames, as lerobot-restruct eval decides it.
-    task, env = get_task(args.task), make_env(args.task, pixels=reads_cameras(policy.config))
+    # ``task`` is a suite task or a two-moded MetaWorld one (metaworld-button-press-v3), as in lerobot-restruct eval.
+    task, env = task_spec(args.task), make_task_env(args.task, pixels=reads_cameras(policy.config))
     edges = policy.skeleton.pmm.edges
     rec: dict[str, Any] = {}
     controller, logits = policy.controller.forward, policy.controller.attention_logits

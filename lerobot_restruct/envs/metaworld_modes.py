@@ -4,9 +4,12 @@ MetaWorld's scripted policies do a task one way. For steering the demonstrations
 the suite's tasks do. Here the hand first passes a *waypoint* beside the object, on its left (world -x) or
 its right (+x), and then MetaWorld's scripted policy finishes the task from there:
 
-* mode ``left`` / ``right``: the waypoint is ``side`` metres to that side of the object in x, ``ahead``
-  metres in front of the hand's start in y, at the hand's height; a proportional controller (MetaWorld's own
-  ``move``, gain ``gain``) takes the hand there, then the scripted policy takes over;
+* mode ``left`` / ``right``: the waypoint is at x = -``side`` / +``side`` (world frame, outside the object's
+  range of x), ``ahead`` metres in front of the hand's start in y, at the hand's height; a proportional
+  controller (MetaWorld's own ``move``, gain ``gain``) takes the hand there, then the scripted policy takes
+  over. The waypoint is fixed, not placed relative to the object: lerobot-eval gives a policy the camera and
+  the hand's state, not the object's pose, so a waypoint that moved with the object would be a perception
+  test of the camera (a first version did that: the policy passed at the demonstrations' mean x, 35% SRP);
 * labels, computed from MetaWorld's raw observation at every frame and stored as the suite stores them
   (a ``labels`` multi-hot column, not a policy input): ``hand_left_of_object`` (the hand more than
   ``margin`` to the object's -x side), ``hand_right_of_object`` (to its +x side);
@@ -49,7 +52,8 @@ class WaypointModes:
 
     Attributes:
         task: the MetaWorld task (``button-press-v3``).
-        side: the waypoint's distance from the object in x (m).
+        side: the waypoint's x (``-side`` left, ``+side`` right, m); more than ``margin`` beyond the object's
+            range of x, so the side label holds at the waypoint wherever the object is.
         ahead: the waypoint's distance in y from the hand's start, towards the object (m).
         margin: how far beside the object in x the hand must be for a side label to hold (m).
         tolerance: the waypoint counts as reached within this distance in x and y (m).
@@ -58,7 +62,7 @@ class WaypointModes:
     """
 
     task: str
-    side: float = 0.2
+    side: float = 0.25
     ahead: float = 0.2
     margin: float = 0.12
     tolerance: float = 0.02
@@ -110,10 +114,10 @@ class WaypointExpert:
         action = np.asarray(self.scripted(raw_obs), dtype=np.float32)
         if self.reached:
             return action
-        hand, obj = raw_obs[0:3], raw_obs[4:7]
+        hand = raw_obs[0:3]
         if self.waypoint is None:
             sign = -1.0 if self.mode == "left" else 1.0
-            self.waypoint = np.array([obj[0] + sign * self.spec.side, hand[1] + self.spec.ahead, hand[2]])
+            self.waypoint = np.array([sign * self.spec.side, hand[1] + self.spec.ahead, hand[2]])
         if np.all(np.abs(self.waypoint[:2] - hand[:2]) < self.spec.tolerance):
             self.reached = True
             return action

@@ -300,7 +300,10 @@ def test_waypoint_expert_goes_beside_the_object_then_hands_over_to_the_scripted_
         obj = (0.02, 0.88, 0.115)
         first = expert(_raw_obs((0.0, 0.4, 0.2), obj))
         assert np.sign(first[0]) == sign and first[1] > 0 and first[3] == -1.0  # towards the side, the grip kept
-        assert expert.waypoint is not None and expert.waypoint[0] == pytest.approx(0.02 + sign * spec.side)
+        assert expert.waypoint is not None and expert.waypoint[0] == pytest.approx(sign * spec.side)
+        # At the waypoint the side label holds wherever the button is (its x range is [-0.1, 0.1]).
+        for x in (-0.1, 0.1):
+            assert spec.labels(_raw_obs((sign * spec.side, 0.6, 0.2), (x, 0.88, 0.115))) == {f"hand_{mode}_of_object"}
         at_waypoint = (float(expert.waypoint[0]), float(expert.waypoint[1]), 0.2)
         np.testing.assert_array_equal(expert(_raw_obs(at_waypoint, obj)), scripted)
         np.testing.assert_array_equal(expert(_raw_obs((0.0, 0.4, 0.2), obj)), scripted)  # handed over for good
