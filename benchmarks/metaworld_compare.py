@@ -16,6 +16,13 @@ For every task it runs the project's and LeRobot's own commands, each stage skip
 3. ``lerobot-eval --env.type=metaworld --env.task=T --eval.n_episodes=E`` of every checkpoint (LeRobot's
    seeds, 500-step episodes).
 
+lerobot-eval renders 480x480 frames and the demonstrations store 96x96. restruct's saved pre-processor resizes
+(``--policy.resize_shape``); LeRobot's ACT has no such option and Diffusion's ``resize_shape`` resizes inside the
+model, after the shapes it was trained on are fixed. So each baseline checkpoint gets LeRobot's own
+``image_crop_resize_processor`` (to the dataset's image size) inserted into its saved ``policy_preprocessor.json``,
+the edit issue 21's user made by hand: without it ACT sees 480x480 frames it never trained on and Diffusion
+fails at the first step (a shape mismatch).
+
 ``--shadows off`` (the default here) sets ``LEROBOT_RESTRUCT_METAWORLD_SHADOWS=off`` for recording and
 evaluation alike: on a CPU the shadow pass is two thirds of a frame (BENCHMARKS.md). It prints one row per
 task and method: SR, training and evaluation wall times (``W/results.json`` keeps them).
@@ -51,6 +58,25 @@ def run(cmd: list[str], log: Path, env: dict[str, str]) -> float:
     if code != 0:
         raise RuntimeError(f"{' '.join(cmd[:3])} ... failed ({code}); see {log}")
     return time.perf_counter() - t0
+
+
+def add_resize_step(ckpt: Path, size: tuple[int, int]) -> None:
+    """Insert LeRobot's ``image_crop_resize_processor`` (to ``size``) after the batch step of a saved pre-processor."""
+    path = ckpt / "policy_preprocessor.json"
+    pipeline = json.loads(path.read_text())
+    steps = pipeline["steps"]
+    if any(s.get("registry_name") == "image_crop_resize_processor" for s in steps):
+        return
+    at = next((i + 1 for i, s in enumerate(steps) if s.get("registry_name") == "to_batch_processor"), 0)
+    steps.insert(at, {"registry_name": "image_crop_resize_processor",
+                      "config": {"crop_params_dict": None, "resize_size": list(size)}})  # fmt: skip
+    path.write_text(json.dumps(pipeline, indent=2) + "\n")
+
+
+def dataset_image_size(root: Path) -> tuple[int, int]:
+    """The stored ``observation.image``'s (height, width), from the dataset's ``meta/info.json``."""
+    shape = json.loads((root / "meta" / "info.json").read_text())["features"]["observation.image"]["shape"]
+    return int(shape[0]), int(shape[1])
 
 
 def main() -> None:
@@ -111,6 +137,8 @@ def main() -> None:
                 ), 1,
             )  # fmt: skip
             save()
+        if method != "restruct":
+            add_resize_step(ckpt, dataset_image_size(root))
         info = out / "eval" / "eval_info.json"
         if not info.exists():
             shutil.rmtree(out / "eval", ignore_errors=True)
