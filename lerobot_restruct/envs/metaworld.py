@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -119,6 +119,26 @@ def resize_frame(frame: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
     return (out * 255.0).round().to(torch.uint8).permute(1, 2, 0).numpy()
 
 
+def keep_raw_obs(env: Any) -> tuple[dict[str, np.ndarray], Callable[[], None]]:
+    """Catch MetaWorld's raw 39-dimensional observation where ``MetaworldEnv`` formats it (this instance only).
+
+    Returns a dict whose ``"obs"`` holds the latest raw observation after every reset and step, and a function
+    that puts ``env``'s own formatting back.
+    """
+    raw: dict[str, np.ndarray] = {}
+    format_raw_obs = env._format_raw_obs
+
+    def keep_raw(raw_obs: np.ndarray) -> Any:
+        raw["obs"] = np.asarray(raw_obs, dtype=np.float64).copy()
+        return format_raw_obs(raw_obs)
+
+    def restore() -> None:
+        env._format_raw_obs = format_raw_obs
+
+    env._format_raw_obs = keep_raw
+    return raw, restore
+
+
 def rollout_expert(
     env: Any,
     seed: int,
@@ -132,14 +152,7 @@ def rollout_expert(
     (a task of :data:`.metaworld_modes.MULTIMODAL_TASKS`) it first passes that mode's waypoint, and every
     frame carries its ``labels`` (multi-hot over :data:`.metaworld_modes.LABELS`).
     """
-    raw: dict[str, np.ndarray] = {}
-    format_raw_obs = env._format_raw_obs
-
-    def keep_raw(raw_obs: np.ndarray) -> Any:
-        raw["obs"] = np.asarray(raw_obs, dtype=np.float64).copy()
-        return format_raw_obs(raw_obs)
-
-    env._format_raw_obs = keep_raw  # this instance only
+    raw, restore = keep_raw_obs(env)
     rng = np.random.default_rng([seed, 7])
     frames: list[dict[str, np.ndarray]] = []
     success = False
@@ -170,7 +183,7 @@ def rollout_expert(
             if terminated or truncated:
                 break
     finally:
-        env._format_raw_obs = format_raw_obs
+        restore()
     return {"frames": frames, "success": success}
 
 

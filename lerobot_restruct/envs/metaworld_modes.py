@@ -127,6 +127,15 @@ class WaypointExpert:
 
 
 EVAL_PREFIX = "metaworld-"  # ``lerobot-restruct eval --task=metaworld-button-press-v3``: LeRobot's task name
+MAX_EPISODE_STEPS = 500  # LeRobot's MetaworldEnv: MT1 environments always have max_path_length 500
+
+
+def _no_suite_expert(*args: Any, **kwargs: Any) -> Any:
+    """``TaskSpec.expert_factory`` of a MetaWorld task: its demonstrations are recorded by ``generate``."""
+    raise NotImplementedError(
+        "MetaWorld demonstrations are recorded through LeRobot's MetaworldEnv: "
+        "lerobot-restruct generate --env metaworld --task TASK --modes left right"
+    )
 
 
 def is_metaworld_task(name: str) -> bool:
@@ -153,14 +162,11 @@ def task_spec(name: str) -> TaskSpec:
         preferences=dict(spec.preferences),
         fps=FPS,
         max_episode_steps=MAX_EPISODE_STEPS,
-        expert_factory=WaypointExpert,
+        expert_factory=_no_suite_expert,
         state_dim=len(STATE_NAMES),
         env_state_dim=0,
         action_dim=len(ACTION_NAMES),
     )
-
-
-MAX_EPISODE_STEPS = 500  # LeRobot's MetaworldEnv: MT1 environments always have max_path_length 500
 
 
 class LabelledMetaworldEnv:
@@ -172,23 +178,16 @@ class LabelledMetaworldEnv:
     """
 
     def __init__(self, name: str) -> None:
-        from .metaworld import check_task, make_env
+        from .metaworld import check_task, keep_raw_obs, make_env
 
         self.task = check_task(name.removeprefix(EVAL_PREFIX))
         self.modes = check_modes(self.task, list(MODES))
         self.env = make_env(self.task)
-        self._raw: np.ndarray | None = None
-        format_raw_obs = self.env._format_raw_obs
-
-        def keep_raw(raw_obs: np.ndarray) -> Any:
-            self._raw = np.asarray(raw_obs, dtype=np.float64).copy()
-            return format_raw_obs(raw_obs)
-
-        self.env._format_raw_obs = keep_raw  # this instance only
+        self._raw, _ = keep_raw_obs(self.env)  # for this env's whole life
 
     def _labels(self) -> list[str]:
-        assert self._raw is not None, "no observation yet: reset the env first"
-        return sorted(self.modes.labels(self._raw))
+        assert "obs" in self._raw, "no observation yet: reset the env first"
+        return sorted(self.modes.labels(self._raw["obs"]))
 
     def reset(self, seed: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         obs, info = self.env.reset(seed=seed)

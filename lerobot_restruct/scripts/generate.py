@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _generate_metaworld(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     """``--env metaworld``: record MetaWorld's scripted policy through LeRobot's ``MetaworldEnv``."""
-    # --pixels is implied (MetaworldEnv always has a camera); these two have no MetaWorld meaning here.
+    # --pixels is implied (MetaworldEnv always has a camera); --video has no MetaWorld meaning here.
     if args.video:
         parser.error("--video is not supported with --env metaworld (the camera is stored in parquet)")
     modes = _parse_modes(args.modes)
