@@ -98,13 +98,16 @@ class CanSortingEnv(TabletopEnv):
 
     def _objects_xml(self, params: dict[str, Any]) -> str:
         parts = [_bowl_xml(c) for c in COLORS]
+        # condim 4 (torsional friction, a soft pad's contact patch): a flat pad meets the cylinder at one point
+        # per side, and with sliding friction alone a can grasped 1 cm or more off centre (in x, across the
+        # pads) turned about the line through the two contacts and slid out as the hand rose.
         for c in COLORS:
             x, y = CAN_XY[c]
             parts.append(
                 f"""<body name="{c}_can" pos="{x} {y} {CAN_HALF_H}">
       <freejoint name="{c}_can_free"/>
       <geom name="{c}_can" type="cylinder" size="{CAN_R} {CAN_HALF_H}" mass="0.05" friction="1.5 0.02 0.001"
-            rgba="{rgba(c)}"/>
+            condim="4" rgba="{rgba(c)}"/>
     </body>"""
             )
         return "\n    ".join(parts)
