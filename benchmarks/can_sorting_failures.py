@@ -7,15 +7,17 @@ Runs ``lerobot-restruct eval``'s own rollouts (``evaluate.rollout`` with its ``o
 and scenes) and reads each episode's TCP, opening and can positions. The first event of a failing episode is
 one of:
 
-- ``missed_grasp``: the gripper closed with the TCP over a standing can (within 5 cm) and the can was not
-  lifted; the lateral TCP-to-can offset at the close is reported;
-- ``pushed``: a standing can moved more than 1.5 cm on the table before it was ever lifted;
+- ``pushed``: a standing can moved more than 1.5 cm on the table before the gripper first closed on it;
+- ``slipped``: the gripper closed on a standing can (the TCP within 5 cm of it), the hand then rose more than
+  2 cm above the can's centre and the can was not lifted: it slid out of the fingers;
+- ``missed_grasp``: the gripper closed on a standing can and neither lifted it nor rose without it;
 - ``dropped``: a lifted can came down outside every bowl;
 - ``thrown``: a can more than 9 cm up with the TCP more than 10 cm away (no finger holds it: the physics threw
   it, BENCHMARKS.md "can_sorting with 4 times the demonstrations");
 - ``unfinished``: none of these, and the episode ran out of steps with some can not placed.
 
-Also the lateral offset of every grasp that lifted its can (how precise the controller is where it works).
+Also the lateral TCP-to-can offset at every close: of the grasps that lifted their can (how precise the controller
+is where it works) and of the others.
 Prints a table and one JSON line.
 """
 
@@ -39,7 +41,7 @@ LIFTED = CAN_HALF_H + 0.02  # a can's centre this high has been lifted
 def classify(
     tcp: np.ndarray, opening: np.ndarray, cans: np.ndarray
 ) -> tuple[tuple[int, str, int] | None, list[float], list[float]]:
-    """``((step, event, can index) of the first event or None, offsets of missed grasps, offsets of lifting
+    """``((step, event, can index) of the first event or None, offsets of the other grasps, offsets of lifting
     grasps)`` of one episode.
 
     ``tcp`` ``[T, 3]``, ``opening`` ``[T]``, ``cans`` ``[T, 3, 3]`` (red, green, blue centres).
@@ -48,9 +50,25 @@ def classify(
     missed, good = [], []
     n = len(tcp)
     lifted_at = [next((t for t in range(n) if cans[t, k, 2] > LIFTED), n) for k in range(3)]
+    first_close = [n, n, n]
+    for t in (t for t in range(1, n) if opening[t - 1] >= OPEN > opening[t]):
+        standing = [k for k in range(3) if cans[t, k, 2] < LIFTED]
+        d = [np.linalg.norm(tcp[t, :2] - cans[t, k, :2]) for k in standing]
+        if not standing or min(d) > NEAR_XY:
+            continue
+        k = standing[int(np.argmin(d))]
+        first_close[k] = min(first_close[k], t)
+        after = range(t, min(n, t + 30))
+        if any(cans[u, k, 2] > LIFTED for u in after):
+            good.append(float(min(d)))
+            continue
+        missed.append(float(min(d)))
+        rose = max(tcp[u, 2] - cans[u, k, 2] for u in after) > 0.02
+        events.append((t, "slipped" if rose else "missed_grasp", k))
     for k in range(3):
         start = cans[0, k, :2]
-        moved = np.linalg.norm(cans[: lifted_at[k], k, :2] - start, axis=1) > PUSH
+        before = min(lifted_at[k], first_close[k])
+        moved = np.linalg.norm(cans[:before, k, :2] - start, axis=1) > PUSH
         if moved.any():
             events.append((int(np.argmax(moved)), "pushed", k))
         if lifted_at[k] < n:
@@ -60,19 +78,6 @@ def classify(
                 inside = any(np.linalg.norm(cans[t, k, :2] - BOWL_XY[b]) < BOWL_R for b in COLORS)
                 if not inside:
                     events.append((t, "dropped", k))
-    closes = [t for t in range(1, n) if opening[t - 1] >= OPEN > opening[t]]
-    for t in closes:
-        standing = [k for k in range(3) if cans[t, k, 2] < LIFTED]
-        if not standing:
-            continue
-        d = [np.linalg.norm(tcp[t, :2] - cans[t, k, :2]) for k in standing]
-        k = standing[int(np.argmin(d))]
-        if min(d) > NEAR_XY:
-            continue
-        ok = any(cans[u, k, 2] > LIFTED for u in range(t, min(n, t + 30)))
-        (good if ok else missed).append(float(min(d)))
-        if not ok:
-            events.append((t, "missed_grasp", k))
     far = np.linalg.norm(cans - tcp[:, None, :], axis=2) > 0.10
     thrown = np.nonzero(((cans[:, :, 2] > 0.09) & far).any(1))[0]
     if len(thrown):
@@ -123,7 +128,7 @@ def main() -> None:
                 )
     fails = sum(firsts.values())
     print(f"{len(records)} episodes, {fails} failures; first event of each failure:")
-    for name in ("missed_grasp", "pushed", "dropped", "thrown", "unfinished"):
+    for name in ("pushed", "slipped", "missed_grasp", "dropped", "thrown", "unfinished"):
         print(f"  {name:13s} {firsts[name]:4d}")
 
     def stats(x: list[float]) -> str:
@@ -132,13 +137,13 @@ def main() -> None:
         return f"{len(x)} grasps, offset median {np.median(x) * 100:.1f} cm, max {max(x) * 100:.1f} cm"
 
     print(f"lifting grasps: {stats(good_all)}")
-    print(f"missed grasps:  {stats(missed_all)}")
+    print(f"other grasps:   {stats(missed_all)}")
     print(json.dumps({
         "episodes": len(records),
         "failures": fails,
         "first_event": dict(firsts),
         "lifting_grasp_offset_cm": None if not good_all else round(float(np.median(good_all)) * 100, 2),
-        "missed_grasp_offset_cm": None if not missed_all else round(float(np.median(missed_all)) * 100, 2),
+        "other_grasp_offset_cm": None if not missed_all else round(float(np.median(missed_all)) * 100, 2),
     }))  # fmt: skip
 
 
