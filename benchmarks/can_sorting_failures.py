@@ -1,7 +1,7 @@
 """Why can_sorting rollouts fail: the first thing that went wrong in each failing episode, counted.
 
 Usage:
-    python benchmarks/can_sorting_failures.py CKPT [--episodes 50] [--seeds 0,1,2] [--preference phi2]
+    python benchmarks/can_sorting_failures.py CKPT [--episodes 50] [--seeds 0,1,2]
 
 Runs ``lerobot-restruct eval``'s own rollouts (``evaluate.rollout`` with its ``on_step`` hook: the same seeds
 and scenes) and reads each episode's TCP, opening and can positions. The first event of a failing episode is
@@ -30,7 +30,6 @@ from collections import Counter
 import numpy as np
 
 from lerobot_restruct.envs.can_sorting import BOWL_R, BOWL_XY, CAN_HALF_H, COLORS, OPEN
-from lerobot_restruct.envs.registry import get_task
 from lerobot_restruct.evaluate import load_policy, rollout
 
 NEAR_XY = 0.05  # a close with the TCP this near a can (xy) is a grasp of that can
@@ -78,11 +77,11 @@ def classify(
                 inside = any(np.linalg.norm(cans[t, k, :2] - BOWL_XY[b]) < BOWL_R for b in COLORS)
                 if not inside:
                     events.append((t, "dropped", k))
-    far = np.linalg.norm(cans - tcp[:, None, :], axis=2) > 0.10
-    thrown = np.nonzero(((cans[:, :, 2] > 0.09) & far).any(1))[0]
+    flying = (cans[:, :, 2] > 0.09) & (np.linalg.norm(cans - tcp[:, None, :], axis=2) > 0.10)  # [T, 3]
+    thrown = np.nonzero(flying.any(1))[0]
     if len(thrown):
         t = int(thrown[0])
-        events.append((t, "thrown", int(np.argmax((cans[t, :, 2] > 0.09) & far[t]))))
+        events.append((t, "thrown", int(np.argmax(flying[t]))))
     return (min(events) if events else None), missed, good
 
 
@@ -91,7 +90,6 @@ def main() -> None:
     ap.add_argument("policy_path")
     ap.add_argument("--episodes", type=int, default=50, help="episodes per seed")
     ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--preference", default=None, help="a named preference (phi1, phi2): judge SRP on it")
     ap.add_argument(
         "--detail",
         action="store_true",
@@ -100,15 +98,12 @@ def main() -> None:
     args = ap.parse_args()
     policy, pre, post = load_policy(args.policy_path)
     seeds = [int(s) for s in args.seeds.split(",")]
-    formula = None
-    if args.preference:
-        formula = get_task("can_sorting").preferences[args.preference].formula
     steps: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
 
     def on_step(i: int, obs: dict[str, np.ndarray]) -> None:
         steps.setdefault(i, []).append((obs["agent_pos"][:4].copy(), obs["environment_state"].reshape(3, 3).copy()))
 
-    records = rollout(policy, pre, post, "can_sorting", seeds, args.episodes, formula=formula, on_step=on_step)
+    records = rollout(policy, pre, post, "can_sorting", seeds, args.episodes, on_step=on_step)
     firsts: Counter[str] = Counter()
     missed_all, good_all = [], []
     for i, r in enumerate(records):

@@ -16,27 +16,15 @@ import argparse
 import numpy as np
 
 from lerobot_restruct.envs import make_env
-from lerobot_restruct.envs.can_sorting import CanSortingExpert
+from lerobot_restruct.envs.can_sorting import lift_off_centre
 
 
 def grasp(seed: int, axis: int, offset: float) -> float:
     """The red can's height (m) after an off-centre grasp and lift on the scene of ``seed``."""
     env = make_env("can_sorting", seed=seed)
-    sim = env.unwrapped
-    can = sim.can_pos("red").copy()
     shift = np.zeros(2)
     shift[axis] = offset if seed % 2 == 0 else -offset
-
-    def move(target: np.ndarray, grip: float, steps: int) -> None:
-        for _ in range(steps):
-            env.step(np.r_[np.clip((target - sim.tcp_pos) / sim.max_delta, -1, 1), grip])
-
-    xy = can[:2] + shift
-    move(np.r_[xy, CanSortingExpert.Z_SAFE], -1.0, 25)
-    move(np.r_[xy, CanSortingExpert.Z_GRASP], -1.0, 15)
-    move(np.r_[xy, CanSortingExpert.Z_GRASP], 1.0, 6)
-    move(np.r_[xy, CanSortingExpert.Z_SAFE], 1.0, 10)
-    height = float(sim.can_pos("red")[2])
+    height = lift_off_centre(env, "red", shift)
     env.close()
     return height
 

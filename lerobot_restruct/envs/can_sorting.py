@@ -31,7 +31,7 @@ already (phi1's ``green_in_green_bowl``), the placements it names must still be 
 from __future__ import annotations
 
 import itertools
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
@@ -238,6 +238,27 @@ class CanSortingExpert(WaypointExpert):
             self.phase = -1  # next_phase() makes it 0
             return t, None, open_, True
         return t, None, open_, False
+
+
+def lift_off_centre(env: Any, color: str, offset: Sequence[float]) -> float:
+    """Grasp and lift ``color``'s can as the expert does, with the TCP ``offset`` (m, in x and y) off its axis.
+
+    Above the can at ``Z_SAFE``, down to ``Z_GRASP``, close for 6 steps, up to ``Z_SAFE``; returns the can's
+    height (m) after the lift. ``env`` is a can_sorting env (wrapped or not). A probe of the grasp's physics
+    (``benchmarks/can_sorting_grasp.py``, BENCHMARKS.md "can_sorting: the off-centre grasp, fixed in the physics").
+    """
+    sim: CanSortingEnv = env.unwrapped
+    xy = sim.can_pos(color)[:2] + np.asarray(offset, dtype=np.float64)
+
+    def move(z: float, grip: float, steps: int) -> None:
+        for _ in range(steps):
+            env.step(np.r_[np.clip((np.r_[xy, z] - sim.tcp_pos) / sim.max_delta, -1.0, 1.0), grip])
+
+    move(CanSortingExpert.Z_SAFE, -1.0, 25)
+    move(CanSortingExpert.Z_GRASP, -1.0, 15)
+    move(CanSortingExpert.Z_GRASP, 1.0, 6)
+    move(CanSortingExpert.Z_SAFE, 1.0, 10)
+    return float(sim.can_pos(color)[2])
 
 
 def achieved_mode(trace: list[frozenset[str]]) -> str | None:

@@ -17,6 +17,7 @@ from lerobot_restruct.envs.can_sorting import (
     PHI1_MAPPING,
     CanSortingExpert,
     achieved_mode,
+    lift_off_centre,
 )
 from lerobot_restruct.envs.preferences import satisfies
 from lerobot_restruct.logic import evaluate, parse
@@ -60,23 +61,14 @@ def test_swapped_mapping_of_phi1_is_feasible() -> None:
 
 @pytest.mark.parametrize("axis", [0, 1])
 def test_a_can_grasped_off_centre_is_lifted(axis: int) -> None:
-    # Pads 1.6 cm wide (x) close along y on a 4.4 cm can: 1.3 cm off in x the pad touches the can at one point
+    # Pads 1.6 cm wide (x) close along y on a 4.4 cm can: 1.6 cm off in x the pad touches the can at one point
     # per side, a hinge about which a can with sliding friction alone (condim 3) turned and slid out as the hand
-    # rose (BENCHMARKS.md, "can_sorting: the off-centre grasp"). The can's torsional friction holds it.
+    # rose (BENCHMARKS.md, "can_sorting: the off-centre grasp, fixed in the physics"). Its torsional friction
+    # holds it.
     env = make_env("can_sorting", seed=0)
-    can = env.unwrapped.can_pos("red").copy()
     offset = np.zeros(2)
     offset[axis] = 0.016
-
-    def move(target: np.ndarray, grip: float, steps: int) -> None:
-        for _ in range(steps):
-            env.step(np.r_[np.clip((target - env.unwrapped.tcp_pos) / env.unwrapped.max_delta, -1, 1), grip])
-
-    move(np.r_[can[:2] + offset, 0.13], -1.0, 25)
-    move(np.r_[can[:2] + offset, CanSortingExpert.Z_GRASP], -1.0, 15)
-    move(np.r_[can[:2] + offset, CanSortingExpert.Z_GRASP], 1.0, 6)
-    move(np.r_[can[:2] + offset, 0.13], 1.0, 10)
-    assert env.unwrapped.can_pos("red")[2] > 0.12, "the can slid out of an off-centre grasp"
+    assert lift_off_centre(env, "red", offset) > 0.12, "the can slid out of an off-centre grasp"
     assert "holding_red" in env.unwrapped.current_labels
 
 
