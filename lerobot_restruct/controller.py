@@ -31,7 +31,7 @@ def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: EntryLists
     source episodes and frames ``[E, L]`` (-1 on padding), the behaviour group of each item's demonstration
     ``[E, L]`` (``trajectory_behaviour_groups``; -1 on padding and for an episode no trajectory holds),
     ranges ``[E, A]``, means ``[E, A]``, and the centroid of each edge's base cluster ``[E, D]``
-    (``Alphabet.base_centroid``).
+    (``Skeleton.controller_centroid``). ``D`` is the controller's feature width (``Skeleton.controller_dim``).
 
     An edge with an empty list (edges seen only in non-representative episodes) borrows the
     union of the lists of the edges with the same symbol, else of the edges leaving the same
@@ -41,8 +41,8 @@ def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: EntryLists
     (``q' --c--> q'``) also holds that self-loop's items: the entry edge holds one frame per
     demonstration, the first of the phase, and a rollout enters the phase at other times.
     """
-    pmm, alphabet = skeleton.pmm, skeleton.alphabet
-    dim, a_dim = alphabet.dim, skeleton.action_dim
+    pmm = skeleton.pmm
+    dim, a_dim = skeleton.controller_dim, skeleton.action_dim
     if not pmm.edges:
         raise SkeletonError("the skeleton's PMM has no edges")
     items_all = [it for e in pmm.edges for it in e.actions]
@@ -73,9 +73,10 @@ def build_list_tensors(skeleton: Skeleton, max_len: int, entry_lists: EntryLists
     group_of = trajectory_behaviour_groups(skeleton.trajectories)
     cents = np.zeros((n_e, dim), np.float32)
     for i, (e, items) in enumerate(lists):
-        # The base cluster's centroid, also for a sub-cluster of a steered skeleton: the residual was trained
-        # on offsets from it, and a label split (c1 -> c1_1, c1_2) must not move the controller's input.
-        cent = np.asarray(alphabet.base_centroid(e.symbol), np.float32)
+        # The base cluster's centroid (in the controller's features), also for a sub-cluster of a steered
+        # skeleton: the residual was trained on offsets from it, and a label split (c1 -> c1_1, c1_2) must not
+        # move the controller's input.
+        cent = np.asarray(skeleton.controller_centroid(e.symbol), np.float32)
         cents[i] = cent
         for j, it in enumerate(items):
             acts[i, j] = it.action
@@ -146,7 +147,8 @@ class RestructController(nn.Module):
         image_channels: the cameras' channel count (with ``image_keys``).
         feature_transform: the skeleton's relative / learned feature map from the raw keys, or its image
             encoder from the camera tensor (``skeleton.extract.transform.feature_transform``), or ``None``
-            for plain state features.
+            for plain state features: the alphabet's features, which the policy's tracker reads. The
+            controller reads its own (``skeleton.meta["controller"]``) where the skeleton has them.
         frame_edge: training dataset frame ``index`` -> active edge id (``-1``: unknown), or ``None`` when
             the controller is not built for training.
         frame_episode: frame ``index`` -> episode index (``-1``: unknown), with ``frame_edge``.
@@ -171,7 +173,7 @@ class RestructController(nn.Module):
         self.feature_transform = feature_transform
         self.image_keys = list(image_keys)
         cfg = config
-        d, a = skeleton.alphabet.dim, skeleton.action_dim
+        d, a = skeleton.controller_dim, skeleton.action_dim
         self.state_encoder = _mlp(d, cfg.encoder_hidden_dims, cfg.embed_dim, cfg.dropout)
         ctx_dim = 0  # the camera embedding's width (context)
         if self.image_keys:
@@ -192,6 +194,20 @@ class RestructController(nn.Module):
         tensors = build_list_tensors(skeleton, cfg.max_list_len, cfg.entry_lists)
         tensors["feature_mean"] = torch.tensor(skeleton.alphabet.mean, dtype=torch.float32)
         tensors["feature_std"] = torch.tensor(skeleton.alphabet.std, dtype=torch.float32)
+        # The controller's own features (extraction.controller_features): map and z-score; the alphabet's otherwise.
+        ctrl = skeleton.meta.get("controller")
+        self.own_features = ctrl is not None
+        self.control_with_alphabet = bool(ctrl is not None and ctrl.get("with_alphabet"))
+        self.control_transform = None
+        if ctrl is not None:
+            from .skeleton.extract.features import RelativeFeatureMap
+            from .skeleton.extract.transform import FeatureTransform
+
+            if ctrl.get("feature_map") is not None:
+                self.control_transform = FeatureTransform(RelativeFeatureMap.from_dict(ctrl["feature_map"]), None)
+            mean, std = skeleton.controller_normalisation()
+            tensors["control_mean"] = torch.tensor(mean, dtype=torch.float32)
+            tensors["control_std"] = torch.tensor(std, dtype=torch.float32)
         no_rows = np.zeros(0, dtype=np.int64)
         tensors["frame_edge"] = torch.from_numpy(no_rows if frame_edge is None else frame_edge)
         tensors["frame_episode"] = torch.from_numpy(no_rows if frame_episode is None else frame_episode)
@@ -203,8 +219,33 @@ class RestructController(nn.Module):
         self.num_list_episodes = int(tensors["list_episode"].max()) + 1  # list dropout's draw size
         self.num_list_groups = int(tensors["list_group"].max()) + 2  # attention_commit's groups, 0: no group
 
+    def control_features(self, batch: dict[str, Tensor], z: Tensor | None = None) -> Tensor:
+        """The controller's normalised features ``[B, D]``: its own (``skeleton.meta["controller"]``) from the raw
+        observations of ``batch``, else the alphabet's (``z`` when the caller has them, else ``features``)."""
+        if not self.own_features:
+            return self.features(batch) if z is None else z
+        raw = self._raw(batch)
+        x = raw if self.control_transform is None else self.control_transform(raw)
+        if self.control_with_alphabet:  # "alphabet+relative": the alphabet's raw features first
+            a = raw if self.feature_transform is None else self.feature_transform(raw)
+            x = torch.cat([a.to(x.dtype), x], dim=-1)
+        return (x.to(self.control_mean.dtype) - self.control_mean) / self.control_std
+
+    def _raw(self, batch: dict[str, Tensor]) -> Tensor:
+        """The skeleton's feature keys of ``batch``, flattened and concatenated ``[B, raw_dim]``."""
+        try:
+            values = [batch[k] for k in self.feature_keys]
+        except KeyError as e:
+            raise KeyError(
+                f"restruct needs the observation {e.args[0]!r} (its skeleton's features are {self.feature_keys}); "
+                f"the batch has {sorted(batch)}"
+            ) from None
+        parts = [v.reshape(v.shape[0], -1) for v in values]
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+
     def features(self, batch: dict[str, Tensor]) -> Tensor:
-        """The alphabet-normalised feature ``z`` ``[B, D]`` from the raw observations of ``batch``."""
+        """The alphabet-normalised feature ``z`` ``[B, D]`` from the raw observations of ``batch`` (what the
+        tracker reads; the controller reads ``control_features``)."""
         try:
             values = [batch[k] for k in self.feature_keys]
         except KeyError as e:
@@ -215,8 +256,7 @@ class RestructController(nn.Module):
         if getattr(self.feature_transform, "reads_images", False):  # an image skeleton: its camera, unflattened
             x = self.feature_transform(*values)  # (and the joined observation.state, extraction.image.with_state)
         else:
-            parts = [v.reshape(v.shape[0], -1) for v in values]
-            x = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+            x = self._raw(batch)
             if self.feature_transform is not None:
                 x = self.feature_transform(x)
         return (x.to(self.feature_mean.dtype) - self.feature_mean) / self.feature_std
@@ -233,7 +273,8 @@ class RestructController(nn.Module):
     def forward(
         self, z: Tensor, ctx: Tensor | None, edge: Tensor, keep: Tensor | None = None
     ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """``(a, a_raw, a_prt, lo, hi)`` for normalised features ``z`` ``[B, D]`` under active edges ``edge`` ``[B]``.
+        """``(a, a_raw, a_prt, lo, hi)`` for the controller's normalised features ``z`` ``[B, D]``
+        (``control_features``) under active edges ``edge`` ``[B]``.
 
         ``ctx`` ``[B, C]`` is the camera context (``context``) or ``None``;
         ``keep`` ``[B, L]`` restricts each row's list to some of its items (training's list dropout);

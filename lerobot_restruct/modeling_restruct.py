@@ -263,6 +263,16 @@ class RestructPolicy(PreTrainedPolicy):
                 raise SkeletonError(
                     f"the inputs {keys} have {dim} dims in total but the skeleton's alphabet has {alphabet.dim}"
                 )
+            ctrl = skeleton.meta.get("controller")
+            if ctrl is not None:
+                fmap = ctrl.get("feature_map")  # the controller's map reads the raw inputs; "state" is them
+                reads = sum(int(v) for v in fmap["dims"]) if fmap is not None else skeleton.controller_dim
+                if reads != dim:
+                    raise SkeletonError(
+                        f"the inputs {keys} have {dim} dims in total but the skeleton's controller features "
+                        f"(extraction.controller_features={ctrl.get('features')!r}) read {reads}; the skeleton was "
+                        "extracted from a dataset with other observations"
+                    )
         if _reads_images(transform) and transform.out_dim != alphabet.dim:
             raise SkeletonError(
                 f"the skeleton's image encoder gives {transform.out_dim} features but its alphabet has {alphabet.dim}; "
@@ -270,6 +280,7 @@ class RestructPolicy(PreTrainedPolicy):
             )
         self.feature_keys = keys
         self.feature_dim = alphabet.dim
+        self.controller_dim = skeleton.controller_dim
         self.action_dim = skeleton.action_dim
         out = self.config.output_features or {}
         if ACTION in out and int(np.prod(out[ACTION].shape)) != self.action_dim:
@@ -297,7 +308,7 @@ class RestructPolicy(PreTrainedPolicy):
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         """Behaviour-cloning loss on a training batch; each frame's active edge is looked up by its ``index``."""
         edge, idx = self.controller.training_edges(batch)
-        z = self.controller.features(batch)
+        z = self.controller.control_features(batch)
         keep = self.controller.list_dropout(edge, idx)
         a, a_raw, a_prt, lo, hi = self.controller(z, self.controller.context(batch), edge, keep)
         target = batch[ACTION].reshape(a.shape).to(a.dtype)
@@ -390,7 +401,7 @@ class RestructPolicy(PreTrainedPolicy):
         self._check_batch(batch)
         z = self.controller.features(batch)
         edge = self._active_edges(z)
-        return self.controller(z, self.controller.context(batch), edge)[0]
+        return self.controller(self.controller.control_features(batch, z), self.controller.context(batch), edge)[0]
 
     # -- skeleton swaps and steering --------------------------------------------------------------
     def with_skeleton(self, skeleton: Skeleton, keep_base: bool = True) -> RestructPolicy:
@@ -407,6 +418,11 @@ class RestructPolicy(PreTrainedPolicy):
             raise SkeletonError(
                 f"the new skeleton has features of {skeleton.alphabet.dim} dims and actions of "
                 f"{skeleton.action_dim}; this policy needs {self.feature_dim} and {self.action_dim}"
+            )
+        if skeleton.controller_dim != self.controller_dim:
+            raise SkeletonError(
+                f"the new skeleton's controller reads features of {skeleton.controller_dim} dims; this policy's "
+                f"controller was trained on {self.controller_dim}"
             )
         # The old skeleton JSON is replaced below: leave it out of the deep copy (memo maps it to None),
         # which is most of the time of a copy (steering latency).

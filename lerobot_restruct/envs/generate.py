@@ -307,11 +307,14 @@ def generate_dataset(
                 bar.update(1)
             bar.close()
             ds.finalize()
-            # The task's object-relative feature map, for extraction.feature_type="relative".
-            from .registry import RELATIVE_FEATURE_TASKS, write_relative_feature_map
+            # The task's object-relative feature maps, for extraction.feature_type="relative" (and the variants it
+            # declares, by name: extraction.feature_map, extraction.controller_feature_map).
+            from .registry import RELATIVE_FEATURE_TASKS, RELATIVE_FEATURE_VARIANTS, write_relative_feature_map
 
             if task in RELATIVE_FEATURE_TASKS:
                 write_relative_feature_map(str(tmp), task)
+                for variant in RELATIVE_FEATURE_VARIANTS.get(task, ()):
+                    write_relative_feature_map(str(tmp), task, variant, name=variant)
             if spec.label_definitions:  # compound labels over primitives, for steering (skeleton.meta at extraction)
                 from ..skeleton.dataset import write_label_definitions
 

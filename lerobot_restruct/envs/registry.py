@@ -299,11 +299,12 @@ def relative_feature_map(task: str, variant: str = "default") -> Any:
     return RelativeFeatureMap(keys, (spec.state_dim, spec.env_state_dim), tuple(terms)).validate()
 
 
-def write_relative_feature_map(root: str, task: str, variant: str = "default") -> Any:
-    """Store the task's relative-feature map (or its ``variant``) in the dataset at ``root``; returns the file.
+def write_relative_feature_map(root: str, task: str, variant: str = "default", name: str = "default") -> Any:
+    """Store the task's relative-feature map (or its ``variant``) in the dataset at ``root`` as the dataset's map
+    ``name`` (``extraction.feature_map`` / ``controller_feature_map`` read it by that name); returns the file.
 
-    For datasets generated before the map existed, or to extract ``feature_type="relative"`` on another map.
+    For datasets generated before the map existed, or to make another map the default one.
     """
     from ..skeleton.extract.features import write_feature_map
 
-    return write_feature_map(root, relative_feature_map(task, variant))
+    return write_feature_map(root, relative_feature_map(task, variant), name)

@@ -24,6 +24,7 @@ def own_copy(traj: Trajectory) -> Trajectory:
         frames=traj.frames[:],
         features=None if traj.features is None else [f[:] for f in traj.features],
         labels=None if traj.labels is None else [x[:] for x in traj.labels],
+        controls=None if traj.controls is None else [f[:] for f in traj.controls],
     )
 
 

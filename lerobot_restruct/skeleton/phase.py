@@ -98,5 +98,7 @@ def phase_quotient(skeleton: Skeleton) -> Skeleton:
 
 def _with_states(traj: Trajectory, states: list[str]) -> Trajectory:
     """``traj`` (rows shared) with another state path."""
-    return Trajectory(traj.episode, traj.symbols, states, traj.actions, traj.frames, traj.features, traj.labels)
+    return Trajectory(
+        traj.episode, traj.symbols, states, traj.actions, traj.frames, traj.features, traj.labels, traj.controls
+    )
 

@@ -37,8 +37,9 @@ class ActionItem:
         action: the action vector taken at that frame.
         episode: the dataset episode index of the source frame.
         frame: the frame index inside that episode.
-        feature: the alphabet feature of the source frame (normalised state, or image
-            embedding). The controller may attend over it; ``None`` if not stored.
+        feature: the controller's feature of the source frame, the key its attention compares the observation
+            with: the alphabet's normalised feature, or the skeleton's own controller feature where it has one
+            (``Trajectory.controls``, ``skeleton.meta["controller"]``); ``None`` if not stored.
     """
 
     action: list[float]
@@ -293,6 +294,9 @@ class Trajectory:
     ``states[0]`` is the initial state. ``actions[t]`` was taken at
     ``frames[t]`` of ``episode``; ``features[t]`` is that frame's alphabet feature and
     ``labels[t]`` the task labels that held there (ground truth from the dataset).
+    ``controls[t]`` is the frame's controller feature when the skeleton's controller reads other features
+    than its alphabet (``skeleton.meta["controller"]``: the alphabet shares one phase between objects, the
+    controller tells them apart); ``None``: the controller reads ``features``.
     """
 
     episode: int
@@ -302,9 +306,15 @@ class Trajectory:
     frames: list[int]
     features: list[list[float]] | None = None
     labels: list[list[str]] | None = None
+    controls: list[list[float]] | None = None
 
     def __len__(self) -> int:
         return len(self.symbols)
+
+    @property
+    def item_features(self) -> list[list[float]] | None:
+        """The rows its action items carry (``ActionItem.feature``): ``controls`` if any, else ``features``."""
+        return self.features if self.controls is None else self.controls
 
     def validate(self, pmm: PMM | None = None) -> Trajectory:
         """Check the structure; raise ``SkeletonError`` naming the first problem found."""
@@ -320,6 +330,8 @@ class Trajectory:
             raise SkeletonError(f"{where}: {n} symbols but {len(self.features)} features")
         if self.labels is not None and len(self.labels) != n:
             raise SkeletonError(f"{where}: {n} symbols but {len(self.labels)} label sets")
+        if self.controls is not None and len(self.controls) != n:
+            raise SkeletonError(f"{where}: {n} symbols but {len(self.controls)} controller features")
         if pmm is not None:
             symbols, states = set(pmm.alphabet), set(pmm.states)
             for t, sym in enumerate(self.symbols):
@@ -331,8 +343,9 @@ class Trajectory:
         return self
 
     def action_item(self, t: int) -> ActionItem:
-        """Step ``t`` as an action-list entry (action, source frame, feature)."""
-        feature = None if self.features is None else list(self.features[t])
+        """Step ``t`` as an action-list entry (action, source frame, the controller's feature)."""
+        rows = self.item_features
+        feature = None if rows is None else list(rows[t])
         return ActionItem(list(self.actions[t]), self.episode, self.frames[t], feature)
 
     def to_json(self) -> dict[str, Any]:
@@ -348,6 +361,8 @@ class Trajectory:
             d["features"] = [list(f) for f in self.features]
         if self.labels is not None:
             d["labels"] = [list(x) for x in self.labels]
+        if self.controls is not None:
+            d["controls"] = [list(f) for f in self.controls]
         return d
 
     @classmethod
@@ -362,6 +377,7 @@ class Trajectory:
                 frames=[int(f) for f in d["frames"]],
                 features=None if d.get("features") is None else [[float(x) for x in f] for f in d["features"]],
                 labels=None if d.get("labels") is None else [[str(x) for x in s] for s in d["labels"]],
+                controls=None if d.get("controls") is None else [[float(x) for x in f] for f in d["controls"]],
             ).validate()
         except KeyError as e:
             raise SkeletonError(f"trajectory JSON is missing the field {e.args[0]!r}") from None

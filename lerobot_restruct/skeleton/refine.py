@@ -303,6 +303,7 @@ def _refine_trajectory(
         frames=tr.frames,
         features=tr.features,
         labels=tr.labels,
+        controls=tr.controls,
     )
 
 

@@ -56,7 +56,50 @@ class Skeleton:
         if deep:
             for traj in self.trajectories:
                 traj.validate(self.pmm)
+        self._validate_controller(deep)
         return self
+
+    def _validate_controller(self, deep: bool) -> None:
+        """``meta["controller"]`` (the controller's own features) agrees with the alphabet and the trajectories."""
+        ctrl = self.meta.get("controller")
+        if ctrl is None:
+            return
+        where = "the skeleton's controller features (meta['controller'])"
+        if not isinstance(ctrl, dict) or not all(k in ctrl for k in ("mean", "std", "centroids")):
+            raise SkeletonError(f"{where} need 'mean', 'std' and 'centroids'; re-extract the skeleton")
+        dim = len(ctrl["mean"])
+        if len(ctrl["std"]) != dim or any(not (float(v) > 0) for v in ctrl["std"]):
+            raise SkeletonError(f"{where}: std must have {dim} values, each > 0")
+        lacking = sorted({self.alphabet.base_symbol(s) for s in self.pmm.alphabet} - set(ctrl["centroids"]))
+        if lacking:
+            raise SkeletonError(f"{where} have no centroid for the clusters {lacking}; re-extract the skeleton")
+        if not deep:
+            return
+        for traj in self.trajectories:
+            if traj.controls is None or any(len(row) != dim for row in traj.controls):
+                raise SkeletonError(
+                    f"{where} have {dim} dims, but the trajectory of episode {traj.episode} has "
+                    f"{'no controller features' if traj.controls is None else 'rows of another width'}"
+                )
+
+    @property
+    def controller_dim(self) -> int:
+        """The width of the controller's features: its own (``meta["controller"]``) or the alphabet's."""
+        ctrl = self.meta.get("controller")
+        return self.alphabet.dim if ctrl is None else len(ctrl["mean"])
+
+    def controller_normalisation(self) -> tuple[list[float], list[float]]:
+        """``(mean, std)`` of the controller's z-score: its own or the alphabet's."""
+        ctrl = self.meta.get("controller")
+        return (self.alphabet.mean, self.alphabet.std) if ctrl is None else (ctrl["mean"], ctrl["std"])
+
+    def controller_centroid(self, symbol: str) -> list[float]:
+        """The centroid, in the controller's features, of ``symbol``'s unrefined cluster (the residual's offset
+        ``phi(o) - phi(c)`` was trained on it; a steered sub-cluster keeps it)."""
+        ctrl = self.meta.get("controller")
+        if ctrl is None:
+            return self.alphabet.base_centroid(symbol)
+        return ctrl["centroids"][self.alphabet.base_symbol(symbol)]
 
     def copy(self) -> Skeleton:
         """A deep copy (the original is never shared)."""

@@ -30,6 +30,7 @@ EncoderInput = Literal["state", "relative"]
 ActionScale = Literal["maxabs", "none"]
 StateKind = Literal["history", "phase"]
 NoiseFrames = Literal["symbol", "nearest"]
+ControllerFeatures = Literal["alphabet", "state", "relative", "alphabet+relative"]
 
 FEATURE_TYPES: tuple[str, ...] = get_args(FeatureType)
 OLD_FLAT_NAME = "restruct_old_flat_name"  # field metadata key that marks ExtractionConfig's hidden old flat names
@@ -281,6 +282,19 @@ class ExtractionConfig(_OldFlatKeys):
     # (the dataset's meta/restruct_features.json); "learned": an MLP embedding trained on the demonstrations
     # (input: encoder.input).
     feature_type: FeatureType = "state"
+    # Which of the dataset's relative-feature maps "relative" features read: "default" is
+    # meta/restruct_features.json, another name meta/restruct_features.<name>.json (the task suite declares
+    # variants, envs.registry.RELATIVE_FEATURE_VARIANTS; `generate` writes them all).
+    feature_map: str = "default"
+    # What the controller reads (attention keys, residual input): "alphabet" the alphabet's own features; "state"
+    # the z-scored raw observations; "relative" the dataset's relative-feature map controller_feature_map;
+    # "alphabet+relative" both, side by side. With another than "alphabet", the skeleton's phases and junctions
+    # (steering's stitching) live in the alphabet's features while the controller keeps what tells objects apart:
+    # can_sorting's factored alphabet shares one carry between the cans (so a plan can hand a held can over to
+    # another can's carry), its controller also sees which can it holds and where each is. Stored in
+    # skeleton.meta["controller"] and with every action item.
+    controller_features: ControllerFeatures = "alphabet"
+    controller_feature_map: str = "default"  # the map of controller_features="relative" (as feature_map)
     std_floor: float = 1e-6  # smallest per-dimension std of the z-score (> 0)
     # Comma-separated observation keys of the state feature; empty: observation.state and environment_state.
     state_keys: str = ""
@@ -322,6 +336,19 @@ class ExtractionConfig(_OldFlatKeys):
                 f"extraction.image.with_state joins observation.state to image features, but feature_type is "
                 f"{self.feature_type!r}; set extraction.feature_type=image or drop extraction.image.with_state"
             )
+        for name in ("feature_map", "controller_feature_map"):
+            value = getattr(self, name)
+            if not value or not all(ch.isalnum() or ch in "_-" for ch in value):
+                raise ValueError(
+                    f"extraction.{name} names a relative-feature map of the dataset (letters, digits, '_' or '-'; "
+                    f"'default' is meta/restruct_features.json), got {value!r}"
+                )
+        if self.controller_features != "alphabet" and self.feature_type in ("image", "learned"):
+            raise ValueError(
+                f"extraction.controller_features={self.controller_features!r} needs state observations next to the "
+                f"alphabet's computed again in torch, which feature_type={self.feature_type!r} is not (yet); use "
+                "controller_features='alphabet' or a state / relative alphabet"
+            )
         if self.reads_feature_map() and self.state_keys:
             raise ValueError(
                 "extraction.state_keys must be empty with feature_type='relative': the dataset's relative-feature "
@@ -330,8 +357,12 @@ class ExtractionConfig(_OldFlatKeys):
         return self
 
     def reads_feature_map(self) -> bool:
-        """Whether extraction needs the dataset's relative-feature map."""
+        """Whether the alphabet's features need a relative-feature map of the dataset (``feature_map``)."""
         return self.feature_type == "relative" or (self.feature_type == "learned" and self.encoder.input == "relative")
+
+    def reads_controller_map(self) -> bool:
+        """Whether the controller's features need a relative-feature map of the dataset (``controller_feature_map``)."""
+        return self.controller_features in ("relative", "alphabet+relative")
 
     def state_key_list(self) -> list[str] | None:
         """``state_keys`` as a list, or ``None`` for the default keys."""

@@ -32,16 +32,20 @@ def extract_from_dataset(
         progress: show progress bars.
     """
     config = (config or ExtractionConfig()).validate()
-    fmap = None
+    fmap = cmap = None
     state_keys = config.state_key_list()
     if config.reads_feature_map():
-        fmap = read_feature_map(root)
+        fmap = read_feature_map(root, config.feature_map)
         state_keys = list(fmap.keys)
+    if config.reads_controller_map():
+        cmap = read_feature_map(root, config.controller_feature_map)
+        state_keys = state_keys or list(cmap.keys)
     eps, keys, label_names = load_dataset_episodes(
         root, episodes, with_images=config.feature_type == "image", state_keys=state_keys
     )
-    if fmap is not None:
-        check_map_matches(fmap, keys, _key_dims(root, keys))
+    for m in (fmap, cmap):
+        if m is not None:
+            check_map_matches(m, keys, _key_dims(root, keys))
     dataset = {"root": str(Path(root).expanduser().resolve()), "repo_id": repo_id, "episodes": len(eps)}
     feature_keys = keys
     if config.feature_type == "state":
@@ -54,7 +58,7 @@ def extract_from_dataset(
         info = json.loads((Path(root).expanduser() / "meta" / "info.json").read_text())
         feature_keys = [str(image_key(info.get("features", {})))]
     skeleton = extract(eps, config, feature_keys, label_names or None, progress, dataset=dataset,
-                       feature_map=fmap).skeleton
+                       feature_map=fmap, controller_map=cmap).skeleton
     definitions = read_label_definitions(root)
     if definitions:  # steering grounds a compound label no frame shows through these, without the task spec
         skeleton.meta["label_definitions"] = definitions

@@ -223,24 +223,42 @@ def nearest(name: str, a: Sequence[int], objects: Sequence[Sequence[int]]) -> Fe
     return FeatureTerm(name, "nearest", tuple(a), tuple(i for obj in objects for i in obj))
 
 
-def feature_map_path(root: str | Path) -> Path:
-    """Where a dataset keeps its relative-feature map."""
-    return Path(root).expanduser() / "meta" / FEATURE_MAP_FILE
+def feature_map_path(root: str | Path, name: str = "default") -> Path:
+    """Where a dataset keeps its relative-feature map ``name``: ``meta/restruct_features.json`` for the default,
+    ``meta/restruct_features.<name>.json`` for another (``extraction.feature_map``)."""
+    meta = Path(root).expanduser() / "meta"
+    return meta / (FEATURE_MAP_FILE if name == "default" else FEATURE_MAP_FILE.replace(".json", f".{name}.json"))
 
 
-def write_feature_map(root: str | Path, fmap: RelativeFeatureMap) -> Path:
-    """Store ``fmap`` in the dataset at ``root`` (``meta/restruct_features.json``); returns the file."""
-    path = feature_map_path(root)
+def feature_map_names(root: str | Path) -> list[str]:
+    """The names of the relative-feature maps the dataset at ``root`` holds (``"default"`` first)."""
+    meta = Path(root).expanduser() / "meta"
+    stem = FEATURE_MAP_FILE.removesuffix(".json")
+    named = sorted(p.name[len(stem) + 1 : -len(".json")] for p in meta.glob(f"{stem}.*.json"))
+    return (["default"] if (meta / FEATURE_MAP_FILE).is_file() else []) + named
+
+
+def write_feature_map(root: str | Path, fmap: RelativeFeatureMap, name: str = "default") -> Path:
+    """Store ``fmap`` in the dataset at ``root`` as its map ``name`` (``feature_map_path``); returns the file."""
+    path = feature_map_path(root, name)
     if not path.parent.is_dir():
         raise SkeletonError(f"{root} is not a LeRobotDataset folder: {path.parent} does not exist")
     path.write_text(json.dumps(fmap.validate().to_dict(), indent=1))
     return path
 
 
-def read_feature_map(root: str | Path) -> RelativeFeatureMap:
-    """The relative-feature map of the dataset at ``root``; a clear error if it has none."""
-    path = feature_map_path(root)
+def read_feature_map(root: str | Path, name: str = "default") -> RelativeFeatureMap:
+    """The relative-feature map ``name`` of the dataset at ``root``; a clear error if it has none."""
+    path = feature_map_path(root, name)
     if not path.is_file():
+        if name != "default":
+            raise SkeletonError(
+                f"{root}: the dataset has no relative-feature map {name!r} ({path} does not exist); it has "
+                f"{feature_map_names(root) or 'none'}. For a task of the suite, write it with `python -c \"from "
+                "lerobot_restruct.envs.registry import write_relative_feature_map as w; "
+                f"w('{root}', '<task>', '{name}', name='{name}')\"` (the variants: envs.registry."
+                "RELATIVE_FEATURE_VARIANTS), or set extraction.feature_map / controller_feature_map to one it has"
+            )
         raise SkeletonError(
             f"{root}: extraction.feature_type='relative' needs the dataset's relative-feature map {path}, which "
             "does not exist. Datasets of the task suite get it from `lerobot-restruct generate`; for an older one, "

@@ -120,11 +120,13 @@ def extract(
     progress: bool = True,
     dataset: dict[str, Any] | None = None,
     feature_map: RelativeFeatureMap | None = None,
+    controller_map: RelativeFeatureMap | None = None,
 ) -> ExtractionResult:
     """Extract the skeleton and return it with the intermediate results (see ``extract_skeleton``).
 
     ``feature_map`` is the relative-feature map over the episodes' observations, needed by
-    ``feature_type="relative"`` (and by ``"learned"`` with ``encoder.input="relative"``).
+    ``feature_type="relative"`` (and by ``"learned"`` with ``encoder.input="relative"``); ``controller_map`` the
+    one of ``controller_features="relative"``.
     """
     config = (config or ExtractionConfig()).validate()
     episodes = [as_episode_arrays(ep) for ep in episodes]
@@ -164,6 +166,9 @@ def extract(
     stages.update(1)
 
     bounds = np.cumsum([0, *lengths])
+    controls = None
+    if config.controller_features != "alphabet":
+        controls, feature_meta["controller"] = controller_features(episodes, config, controller_map, fit, raw)
     sym_eps = [fit.symbols[bounds[i] : bounds[i + 1]] for i in range(len(episodes))]
     z_eps = [fit.z[bounds[i] : bounds[i + 1]] for i in range(len(episodes))]
     scaled = _scale_actions([ep.actions for ep in episodes], config.lstar.action_scale)
@@ -215,6 +220,7 @@ def extract(
                 frames=[int(f) for f in ep.frame_index],
                 features=z_eps[i].astype(float).tolist(),
                 labels=None if ep.labels is None else [sorted(lab) for lab in ep.labels],
+                controls=None if controls is None else controls[bounds[i] : bounds[i + 1]].astype(float).tolist(),
             )
         )
     fill_action_lists(pmm, trajectories)
@@ -298,6 +304,48 @@ def _state_features(
         raw = enc.features
         meta["state_encoder"] = enc.state
     return raw, meta
+
+
+def controller_features(
+    episodes: Sequence[EpisodeArrays], config: ExtractionConfig, controller_map: RelativeFeatureMap | None,
+    fit: AlphabetFit,
+    alphabet_raw: np.ndarray,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """The controller's normalised features ``(N, Dc)`` of every frame (``controller_features`` other than
+    ``"alphabet"``) and what ``skeleton.meta["controller"]`` keeps to compute them again: the map (none for
+    ``"state"``), the z-score, and the centroid of each of the alphabet's clusters in the controller's space
+    (the residual's ``phi(o) - phi(c)`` offset; a steered sub-cluster keeps its base cluster's).
+    ``alphabet_raw`` are the alphabet's raw features, which ``"alphabet+relative"`` puts first."""
+    raw = np.concatenate([ep.observations for ep in episodes]).astype(np.float64)
+    meta: dict[str, Any] = {"features": config.controller_features}
+    if config.reads_controller_map():
+        if controller_map is None:
+            raise SkeletonError(
+                "extraction.controller_features='relative' needs a relative-feature map over the observations; pass "
+                "controller_map= (extract_from_dataset reads the dataset's map extraction.controller_feature_map)"
+            )
+        controller_map = controller_map.validate()
+        if raw.shape[1] != controller_map.raw_dim:
+            raise SkeletonError(
+                f"the controller's relative-feature map reads {controller_map.raw_dim} values "
+                f"({list(controller_map.keys)}), but the episodes' observations have {raw.shape[1]}"
+            )
+        raw = controller_map.apply(raw).astype(np.float64)
+        meta["feature_map"] = controller_map.to_dict()
+    if config.controller_features == "alphabet+relative":
+        raw = np.concatenate([np.asarray(alphabet_raw, dtype=np.float64), raw], axis=1)
+        meta["with_alphabet"] = True
+    mean = raw.mean(0)
+    std = np.maximum(raw.std(0), config.std_floor)
+    z = ((raw - mean) / std).astype(np.float32)
+    names = fit.alphabet.symbols
+    rows = np.asarray(fit.symbols)
+    meta["mean"] = mean.astype(float).tolist()
+    meta["std"] = std.astype(float).tolist()
+    meta["centroids"] = {
+        s: z[rows == i].mean(0).astype(float).tolist() for i, s in enumerate(names) if (rows == i).any()
+    }
+    return z, meta
 
 
 def _reachable(counts: dict[tuple[int, int, int], int]) -> list[int]:

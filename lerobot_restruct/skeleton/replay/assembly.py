@@ -142,6 +142,7 @@ def _relabel(traj: Trajectory, dfa_path: list[int], t0: int = 0, t1: int | None 
         frames=traj.frames[t0:t1],
         features=None if traj.features is None else traj.features[t0:t1],
         labels=None if traj.labels is None else traj.labels[t0:t1],
+        controls=None if traj.controls is None else traj.controls[t0:t1],
     )
 
 
@@ -160,7 +161,7 @@ def _kept_steps(
     names: dict[ProductKey, tuple[str, str, str]] = {}  # a step is often kept from several DFA states
     segments: list[Trajectory] = []
     for traj, traj_rows in zip(trajs, rows, strict=True):
-        feats = traj.features
+        feats = traj.item_features
         for t, row in enumerate(traj_rows):
             if not row:
                 continue

@@ -173,7 +173,7 @@ def _strict(
     # the rows just copied for the steered trajectories instead of copying them again.
     steps: dict[tuple[str, str, str], list[ActionItem]] = {}
     for traj in trajectories:
-        st, feats, acts, frames, ep = traj.states, traj.features, traj.actions, traj.frames, traj.episode
+        st, feats, acts, frames, ep = traj.states, traj.item_features, traj.actions, traj.frames, traj.episode
         for t, sym in enumerate(traj.symbols):
             item = ActionItem(acts[t], ep, frames[t], None if feats is None else feats[t])
             key = (st[t], sym, st[t + 1])
