@@ -325,3 +325,131 @@ def test_generated_dataset_carries_its_map_and_extracts_relative_features(tmp_pa
     feature_map_path(root).unlink()  # a dataset from before the map: a clear error, not a crash
     with pytest.raises(SkeletonError, match="write_relative_feature_map"):
         extract_from_dataset(root, config=_fast("relative"), progress=False)
+
+
+# --- the controller's own features (extraction.controller_features) -------------------------------------------
+# The alphabet reads the gripper relative to the scene origin (one phase in every scene); the controller reads
+# that and, next to it, where the gripper is in the room (CONTROL_MAP), or the raw state.
+CONTROL_MAP = RelativeFeatureMap(("observation.state",), (4,), (keep("gripper", [2, 3]), keep("origin", [0, 1])))
+
+
+def _with_controller(features: str) -> ExtractionConfig:
+    cfg = _fast("relative")
+    cfg.controller_features = features
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def controlled() -> tuple[list[EpisodeArrays], dict[str, Any]]:
+    xs, acts, _ = _phase_episodes(12, seed=3)
+    eps = _episodes(xs, acts)
+    out = {
+        f: extract(eps, _with_controller(f), ["observation.state"], progress=False, feature_map=ORIGIN_MAP,
+                   controller_map=CONTROL_MAP)
+        for f in ("state", "alphabet+relative")
+    }
+    return eps, out
+
+
+@pytest.mark.parametrize(("features", "width"), [("state", 4), ("alphabet+relative", 2 + 4)])
+def test_items_and_trajectories_carry_the_controllers_features(controlled, features, width):
+    eps, out = controlled
+    result = out[features]
+    sk = result.skeleton
+    assert sk.alphabet.dim == 2  # the alphabet is the origin-relative map's, unchanged
+    assert sk.controller_dim == width
+    ctrl = sk.meta["controller"]
+    assert ctrl["features"] == features
+    assert set(ctrl["centroids"]) == set(sk.alphabet.symbols)
+    raw = np.concatenate([ep.observations for ep in eps]).astype(np.float64)
+    if features == "state":
+        expected = raw
+    else:
+        expected = np.concatenate([ORIGIN_MAP.apply(raw), CONTROL_MAP.apply(raw)], axis=1)
+    z = (expected - np.asarray(ctrl["mean"])) / np.asarray(ctrl["std"])
+    by_frame = {(int(ep.episode_index), int(f)): i for i, (ep, f) in
+                enumerate((ep, f) for ep in eps for f in ep.frame_index)}
+    for traj in sk.trajectories:
+        assert traj.controls is not None and len(traj.controls) == len(traj)
+        rows = [by_frame[(traj.episode, f)] for f in traj.frames]
+        np.testing.assert_allclose(traj.controls, z[rows], atol=1e-5)
+        assert len(traj.features[0]) == 2  # the alphabet's own rows stay (junctions, refinement read them)
+    items = [it for _, it in sk.pmm.iter_action_items()]
+    assert items and all(len(it.feature) == width for it in items)
+    again = type(sk).from_json(json.loads(json.dumps(sk.to_json())))
+    assert again.trajectories[0].controls == sk.trajectories[0].controls
+    assert again.controller_dim == width
+
+
+def test_a_skeleton_whose_controller_features_disagree_is_refused(controlled):
+    _, out = controlled
+    sk = out["state"].skeleton
+    broken = type(sk).from_json(sk.to_json())
+    del broken.meta["controller"]["centroids"][sk.alphabet.symbols[0]]
+    with pytest.raises(SkeletonError, match="no centroid for the clusters"):
+        broken.validate()
+    short = type(sk).from_json(sk.to_json())
+    short.trajectories[0].controls = [row[:2] for row in short.trajectories[0].controls]
+    with pytest.raises(SkeletonError, match="rows of another width"):
+        short.validate()
+
+
+def test_controller_features_settings_are_checked():
+    with pytest.raises(ValueError, match="controller_features"):
+        ExtractionConfig(controller_features="camera")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="feature_type='image'"):
+        ExtractionConfig(feature_type="image", controller_features="state").validate()
+    with pytest.raises(ValueError, match="names a relative-feature map"):
+        ExtractionConfig(feature_map="../x").validate()
+    xs, acts, _ = _phase_episodes(4, seed=3)
+    with pytest.raises(SkeletonError, match="controller_map="):
+        extract(_episodes(xs, acts), _with_controller("relative"), progress=False, feature_map=ORIGIN_MAP)
+
+
+def test_named_feature_maps_of_a_dataset(tmp_path):
+    from lerobot_restruct.skeleton.extract.features import feature_map_names, feature_map_path
+
+    (tmp_path / "meta").mkdir()
+    write_feature_map(tmp_path, ORIGIN_MAP)
+    path = write_feature_map(tmp_path, CONTROL_MAP, "control")
+    assert path == feature_map_path(tmp_path, "control") == tmp_path / "meta" / "restruct_features.control.json"
+    assert feature_map_names(tmp_path) == ["default", "control"]
+    assert read_feature_map(tmp_path) == ORIGIN_MAP and read_feature_map(tmp_path, "control") == CONTROL_MAP
+    with pytest.raises(SkeletonError, match=r"no relative-feature map 'factored'.*\['default', 'control'\]"):
+        read_feature_map(tmp_path, "factored")
+
+
+@pytest.mark.parametrize("features", ["state", "alphabet+relative"])
+def test_policy_tracks_on_the_alphabet_and_controls_on_its_own_features(controlled, features):
+    import torch
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    from lerobot_restruct.configuration_restruct import RestructConfig
+    from lerobot_restruct.modeling_restruct import RestructPolicy
+
+    eps, out = controlled
+    result = out[features]
+    sk = result.skeleton
+    config = RestructConfig(
+        skeleton=sk.to_json(), device="cpu",
+        input_features={"observation.state": PolicyFeature(FeatureType.STATE, (4,))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))},
+        encoder_hidden_dims=[16], embed_dim=8, residual_hidden_dims=[16], attention_dim=8,
+    )
+    policy = RestructPolicy(config).eval()
+    traj = sk.trajectories[0]
+    ep = next(e for e in eps if e.episode_index == traj.episode)
+    batch = {"observation.state": torch.from_numpy(ep.observations[:10])}
+    z = policy.controller.features(batch).numpy()
+    np.testing.assert_allclose(z, result.fit.z[:10], atol=1e-4)  # the tracker reads the alphabet's features
+    zc = policy.controller.control_features(batch, torch.from_numpy(z)).numpy()
+    np.testing.assert_allclose(zc, traj.controls[:10], atol=1e-4)  # the controller its own
+    assert policy.controller.list_features.shape[-1] == sk.controller_dim
+    assert policy.controller.state_encoder[0].in_features == sk.controller_dim
+    action = policy.select_action(batch)
+    assert action.shape == (10, 2) and bool(torch.isfinite(action).all())
+    # Steering keeps the controller's rows in the steered lists and the weights bit-identical.
+    steered = policy.steer(f"F({sk.alphabet.symbols[-1]})", vocabulary="clusters")
+    assert steered.controller.list_features.shape[-1] == sk.controller_dim
+    for k, v in policy.state_dict().items():
+        torch.testing.assert_close(steered.state_dict()[k], v, rtol=0, atol=0)

@@ -19,6 +19,12 @@ def test_generated_can_sorting_dataset_carries_its_definitions_into_the_skeleton
     root = generate_dataset("can_sorting", 3, tmp_path / "ds", seed=1, progress=False)
     assert read_label_definitions(root) == spec.label_definitions
     assert read_label_definitions(tmp_path) == {}  # a folder that declares none
+    # generate also writes the task's other relative-feature maps, by name (extraction.feature_map)
+    from lerobot_restruct.envs.registry import relative_feature_map
+    from lerobot_restruct.skeleton.extract.features import feature_map_names, read_feature_map
+
+    assert feature_map_names(root) == ["default", "factored"]
+    assert read_feature_map(root, "factored") == relative_feature_map("can_sorting", "factored")
     config = ExtractionConfig(feature_type="state", rnn=RNNConfig(epochs=2, steps_per_epoch=4))
     sk = extract_from_dataset(root, config=config, progress=False)
     assert sk.meta["label_definitions"] == spec.label_definitions
