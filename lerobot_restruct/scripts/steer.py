@@ -98,7 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ltl_syntax", dest="notation", action=DeprecatedAlias, new_flag="--notation", choices=notation,
                    help="deprecated name of --notation")
     p.add_argument("--replay", default=DEFAULTS.replay, choices=_choices("replay"),
-                   help="replay mode; 'none' keeps the base action lists (the paper's w/o Replay ablation)")
+                   help="replay mode; 'auto': strict when a demonstration satisfies the preference whole, else "
+                   "compositional (the summary says which ran); 'none' keeps the base action lists (the paper's "
+                   "w/o Replay ablation)")
     p.add_argument("--join", default=DEFAULTS.join, choices=_choices("join"),
                    help="compositional replay: join segments at shared skeleton states, at shared observation "
                    "phases, or auto (states if that stitches a plan, else phases)")

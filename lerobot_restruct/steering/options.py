@@ -18,8 +18,10 @@ from lerobot_restruct.skeleton.replay import JoinMode, ReplayMode, check_junctio
 
 # What the preference's propositions are: cluster names, task labels, or natural language (read by a VLM).
 Vocabulary = Literal["auto", "clusters", "labels", "natural"]
-# The skeleton layer's replay modes, plus "none": product only, base action lists kept (the "w/o Replay" ablation).
-SteerReplay = Literal[ReplayMode, "none"]
+# The skeleton layer's replay modes, plus "auto": strict replay when a demonstration satisfies the preference whole,
+# else compositional (a plan of demonstrated parts); and "none": product only, base action lists kept (the
+# "w/o Replay" ablation).
+SteerReplay = Literal[ReplayMode, "auto", "none"]
 # Keywords renamed when the options got their type; ``steer(syntax=...)`` says what to write instead.
 RENAMED_OPTIONS = {"syntax": "vocabulary", "ltl_syntax": "notation"}
 

@@ -359,7 +359,14 @@ def _steer_skeleton(
             result = product_without_replay(base, dfa)
         else:
             junction = DEFAULT_JUNCTION_THRESHOLD if options.junction_threshold is None else options.junction_threshold
-            result = replay_skeleton(base, dfa, mode=options.replay, join=options.join, junction_threshold=junction)
+            modes = ["strict", "compositional"] if options.replay == "auto" else [options.replay]
+            for i, mode in enumerate(modes):
+                try:
+                    result = replay_skeleton(base, dfa, mode=mode, join=options.join, junction_threshold=junction)
+                    break
+                except SteeringError:
+                    if i == len(modes) - 1:  # "auto": strict kept no demonstration; compositional's error says why
+                        raise
     except SkeletonError as e:
         # A skeleton the product cannot read (e.g. a symbol missing from the DFA's alphabet).
         raise SteeringError(f"the skeleton cannot be steered by {to_string(formula)!r}: {e}") from e

@@ -130,6 +130,23 @@ def test_compositional_replay() -> None:
     assert any(s.startswith("q3") for s in r.skeleton.pmm.accepting or [])
 
 
+def test_auto_replay_is_strict_where_a_demonstration_satisfies_the_preference_else_compositional() -> None:
+    sk = make_skeleton()
+    strict = steer_skeleton(sk, "F red_on_green")
+    auto = steer_skeleton(sk, "F red_on_green", replay="auto")
+    assert auto.replay_result.mode == "strict" and auto.skeleton.to_json()["pmm"] == strict.skeleton.to_json()["pmm"]
+    # No demonstration stacks both cubes: strict refuses, auto stitches parts (here without the junction check).
+    both = "F(red_on_green) & F(blue_on_green)"
+    with pytest.raises(SteeringError, match="no representative trajectory satisfies"):
+        steer_skeleton(sk, both, junction_threshold=math.inf)
+    stitched = steer_skeleton(sk, both, replay="auto", junction_threshold=math.inf)
+    assert stitched.replay_result.mode == "compositional" and stitched.replay_result.segments > 0
+    assert "compositional replay" in stitched.summary()
+    # Where compositional refuses too, auto's error is compositional's (it says why no plan joins).
+    with pytest.raises(SteeringError, match="junction_threshold=1.5 of each other"):
+        steer_skeleton(sk, both, replay="auto")
+
+
 ERRORS = [
     ("F (c3 &", {}, PreferenceError, "not a valid LTLf formula"),
     ("F c9", {}, PreferenceError, "unknown proposition"),
