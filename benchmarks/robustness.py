@@ -12,8 +12,9 @@ resumed or grown):
 
 1. ``lerobot-restruct generate --task T --episodes N --seed G``;
 2. ``lerobot-train --config_path=<the ready config of T> --seed=S --steps=... <--train_args>``;
-3. ``lerobot-restruct steer`` with the task's phi1 and phi2, over the task's labels (``--steer_args`` added); a
-   preference steering refuses (``SteeringError``: no plan satisfies it) is reported as refused, not as a failed run;
+3. ``lerobot-restruct steer`` with the task's phi1 and phi2 (``--preferences``), over the task's labels
+   (``--steer_args`` added); a preference steering refuses (``SteeringError``: no plan satisfies it) is
+   reported as refused, not as a failed run;
 4. ``lerobot-restruct eval``: the base policy's SR, and each steered policy's SRP on its preference.
 
 Steps 3 and 4 call the commands' ``main`` in this process (the same code and arguments, imported once).
@@ -206,7 +207,7 @@ class Grid:
         task = get_task(self.task)
         result: dict[str, float | None] = {}
         policies = {"base": ckpt}
-        for p in PREFS:
+        for p in self.args.preferences:
             target = out / p
             refused = out / f"steer_{p}.refused"  # the steering error's message: a result, not a failure
             if refused.exists():
@@ -284,7 +285,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per eval seed")
     p.add_argument("--eval_seeds", type=_int_list, default=[0, 1, 2], help="evaluation seeds")
     p.add_argument("--jobs", type=int, default=2, help="grid cells run at once (default 2)")
+    p.add_argument("--preferences", type=lambda s: [x.strip() for x in s.split(",") if x.strip()],
+                   default=list(PREFS), help="the task's named preferences to steer and evaluate (default phi1,phi2)")
     args = p.parse_args(argv)
+    from lerobot_restruct.envs import get_task
+
+    unknown = [x for x in args.preferences if x not in get_task(args.task).preferences]
+    if unknown or not args.preferences:
+        p.error(f"--preferences: {args.task} has the named preferences {sorted(get_task(args.task).preferences)}, "
+                f"got {args.preferences}")
     if args.demos is None:
         args.demos = DEFAULT_DEMOS.get(args.task, [100])
     if args.steps is None:
@@ -308,8 +317,9 @@ def main(argv: list[str] | None = None) -> int:
         except Exception as e:  # noqa: BLE001  (one failed cell must not stop the grid; it is reported)
             results[cell] = f"failed: {type(e).__name__}: {e}"
         r = results[cell]
-        line = r if isinstance(r, str) else (f"base SR {100 * r['base']:5.1f}  phi1 SRP {_pct(r['phi1'])}  "
-                                             f"phi2 SRP {_pct(r['phi2'])}  ({int(r['episodes'])} episodes each)")
+        prefs = "  ".join(f"{p} SRP {_pct(r[p])}" for p in args.preferences) if not isinstance(r, str) else ""
+        line = r if isinstance(r, str) else (f"base SR {100 * r['base']:5.1f}  {prefs}  "
+                                             f"({int(r['episodes'])} episodes each)")
         print(f"n={cell.demos:<4} gen seed {cell.gen_seed:<3} train seed {cell.train_seed}: {line}", flush=True)
 
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
@@ -318,7 +328,8 @@ def main(argv: list[str] | None = None) -> int:
     flags = " ".join(grid.generate_args + grid.train_args + grid.steer_args + grid.eval_args)
     print(f"\n{args.task}, ready config{' + ' + flags if flags else ''}, {args.steps} steps; "
           f"eval {args.episodes} episodes x seeds {args.eval_seeds}")
-    print(f"{'demos':>5}  {'runs':>4}  {'base SR mean [min, max]':>24}  {'phi1 SRP':>20}  {'phi2 SRP':>20}")
+    print(f"{'demos':>5}  {'runs':>4}  {'base SR mean [min, max]':>24}  "
+          + "  ".join(f"{p + ' SRP':>20}" for p in args.preferences))
     failed = 0
     for n in args.demos:
         ok = [r for c, r in results.items() if c.demos == n and not isinstance(r, str)]
@@ -327,8 +338,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{n:>5}  {0:>4}  (no run finished)")
             continue
         cols = [_fmt([r[k] for r in ok if r[k] is not None], sum(r[k] is None for r in ok))
-                for k in ("base", "phi1", "phi2")]
-        print(f"{n:>5}  {len(ok):>4}  {cols[0]:>24}  {cols[1]:>20}  {cols[2]:>20}")
+                for k in ("base", *args.preferences)]
+        print(f"{n:>5}  {len(ok):>4}  {cols[0]:>24}  " + "  ".join(f"{c:>20}" for c in cols[1:]))
     return 1 if failed else 0
 
 

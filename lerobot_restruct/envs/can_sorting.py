@@ -279,6 +279,8 @@ def can_sorting_expert(env: CanSortingEnv, mode: str, rng: np.random.Generator, 
 
 
 PHI1_MAPPING = {"red": "blue", "green": "green", "blue": "red"}
+# phi3: every can one bowl on (a 3-cycle): a second mapping no demonstration shows, with no can left in its own bowl.
+PHI3_MAPPING = {"red": "green", "green": "blue", "blue": "red"}
 
 PREFERENCES = [
     Preference(
@@ -294,6 +296,16 @@ PREFERENCES = [
         text="sort the blue can first, then the green can, then the red can",
         mode="blue_green_red",
     ),
+    Preference(
+        name="phi3",
+        formula="F(red_in_green_bowl & green_in_blue_bowl & blue_in_red_bowl)",
+        text="put the red can into the green bowl, the green can into the blue bowl and the blue can into the red "
+        "bowl",
+        mode=None,
+    ),
 ]
 
-SPEC = register_task(CanSortingEnv, can_sorting_expert, PREFERENCES, extra={"phi1_mapping": dict(PHI1_MAPPING)})
+SPEC = register_task(
+    CanSortingEnv, can_sorting_expert, PREFERENCES,
+    extra={"phi1_mapping": dict(PHI1_MAPPING), "phi3_mapping": dict(PHI3_MAPPING)},
+)

@@ -15,6 +15,7 @@ from lerobot_restruct.envs.can_sorting import (
     COLORS,
     MODES,
     PHI1_MAPPING,
+    PHI3_MAPPING,
     CanSortingExpert,
     achieved_mode,
     lift_off_centre,
@@ -40,6 +41,7 @@ def test_expert_sorts_in_its_order() -> None:
             assert achieved_mode(r["trace"]) == mode, f"{mode}, seed {seed}"
             assert satisfies(spec.preferences["phi2"].formula, r["trace"]) == (mode == "blue_green_red"), seed
             assert not satisfies(spec.preferences["phi1"].formula, r["trace"]), f"{mode}, seed {seed}"
+            assert not satisfies(spec.preferences["phi3"].formula, r["trace"]), f"{mode}, seed {seed}"
     assert_rate("can_sorting, all modes", failed, EPISODES_PER_MODE * len(MODES))
 
 
@@ -54,6 +56,17 @@ def test_swapped_mapping_of_phi1_is_feasible() -> None:
     assert r["success"]  # success is "every can in its own bowl slot", whatever the colours
     assert satisfies(spec.preferences["phi1"].formula, r["trace"])
     assert achieved_mode(r["trace"]) is None
+    assert not satisfies(spec.preferences["phi3"].formula, r["trace"])
+    # phi3's 3-cycle too: feasible, and it satisfies phi3 only
+    r3 = rollout(
+        "can_sorting",
+        "blue_red_green",
+        seed=8,
+        expert=lambda env: CanSortingExpert(env, "blue_red_green", np.random.default_rng(8), 0.1, PHI3_MAPPING),
+    )
+    assert r3["success"]
+    assert satisfies(spec.preferences["phi3"].formula, r3["trace"])
+    assert not satisfies(spec.preferences["phi1"].formula, r3["trace"])
     with pytest.raises(ValueError, match="distinct bowl"):
         bad = {"red": "red", "green": "red", "blue": "blue"}
         CanSortingExpert(r["env"], "red_green_blue", np.random.default_rng(0), 0.0, bad)
