@@ -328,8 +328,11 @@ class RestructPolicy(PreTrainedPolicy):
             mse_prt = F.mse_loss(a_prt, target).item()
         return loss, {"loss": float(loss.item()), "mse": mse, "mse_prt": mse_prt}
 
-    def _active_edges(self, z: Tensor) -> Tensor:
-        """Advance every env's PMM state by one step and return the active edge ids ``[B]``."""
+    def _active_edges(self, z: Tensor, zc: Tensor | None = None) -> Tensor:
+        """Advance every env's PMM state by one step and return the active edge ids ``[B]``.
+
+        ``zc``: the controller's features, where they are the skeleton's own (they read the sub-clusters of a
+        split the alphabet's features cannot see: ``PMMTracker``)."""
         b = z.shape[0]
         if self._states is not None and len(self._states) != b:
             # Restarting the tracker at q0 here would silently forget where every env is in its task.
@@ -342,9 +345,10 @@ class RestructPolicy(PreTrainedPolicy):
             self._last_edges = [NO_EDGE] * b
         assert self._last_edges is not None
         z_np = z.detach().to("cpu", torch.float32).numpy()
+        zc_np = None if zc is None else zc.detach().to("cpu", torch.float32).numpy()
         edges = self._last_edges
         for i in range(b):
-            e, self._states[i] = self.tracker.step(self._states[i], z_np[i])
+            e, self._states[i] = self.tracker.step(self._states[i], z_np[i], None if zc_np is None else zc_np[i])
             if e == NO_EDGE:  # a state without outgoing edges holds the last edge
                 continue
             if edges[i] != NO_EDGE and self.tracker.is_dead_end(self._states[i]):
@@ -400,8 +404,9 @@ class RestructPolicy(PreTrainedPolicy):
         """Track each env's PMM state, pick the active edge, and return the clamped action ``[B, A]``."""
         self._check_batch(batch)
         z = self.controller.features(batch)
-        edge = self._active_edges(z)
-        return self.controller(self.controller.control_features(batch, z), self.controller.context(batch), edge)[0]
+        zc = self.controller.control_features(batch, z)
+        edge = self._active_edges(z, zc if self.controller.own_features else None)
+        return self.controller(zc, self.controller.context(batch), edge)[0]
 
     # -- skeleton swaps and steering --------------------------------------------------------------
     def with_skeleton(self, skeleton: Skeleton, keep_base: bool = True) -> RestructPolicy:
