@@ -209,7 +209,7 @@ def ground_labels(
     formula: Any,
     skeleton: Skeleton,
     threshold: float = 0.5,
-    max_refinements: int = 8,
+    max_refinements: int = 16,
     labels_known: list[str] | None = None,
     definitions: dict[str, str] | None = None,
 ) -> tuple[Any, Skeleton, GroundingReport]:

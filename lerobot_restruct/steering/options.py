@@ -54,7 +54,7 @@ class SteerOptions:
     join: JoinMode = "auto"  # compositional replay: join at shared skeleton states, observation phases, or auto
     backend: Backend = "builtin"  # DFA compiler; auto: Spot when installed
     threshold: float = 0.5  # label grounding: a label grounds to clusters holding it on this fraction of frames, (0, 1]
-    max_refinements: int = 8  # label grounding: extra cluster splits to agree with the labels on the demos, >= 0
+    max_refinements: int = 16  # label grounding: extra cluster splits to agree with the labels on the demos, >= 0
     # Compositional replay: segments join only where the junction's normalised features are this close (and the
     # gripper state matches); None: the policy config's junction_threshold, else the skeleton layer's default.
     junction_threshold: float | None = None

@@ -37,7 +37,7 @@ DEMONSTRATIONS, GENERATION_SEED = 4, 0
 # at junctions farther apart than the default threshold (BENCHMARKS.md, can_sorting issue 20); with the
 # default, both routes refuse (checked below).
 STEER: dict[str, Any] = {"replay": "compositional", "junction_threshold": math.inf}
-ROUNDS = 8  # query 1 rounds allowed: as many as label grounding's max_refinements
+ROUNDS = 16  # query 1 rounds allowed: as many as label grounding's max_refinements
 
 
 @pytest.fixture(scope="module")
