@@ -224,39 +224,37 @@ class RestructController(nn.Module):
         observations of ``batch``, else the alphabet's (``z`` when the caller has them, else ``features``)."""
         if not self.own_features:
             return self.features(batch) if z is None else z
-        raw = self._raw(batch)
+        raw = self._flat(self._values(batch))
         x = raw if self.control_transform is None else self.control_transform(raw)
         if self.control_with_alphabet:  # "alphabet+relative": the alphabet's raw features first
             a = raw if self.feature_transform is None else self.feature_transform(raw)
             x = torch.cat([a.to(x.dtype), x], dim=-1)
         return (x.to(self.control_mean.dtype) - self.control_mean) / self.control_std
 
-    def _raw(self, batch: dict[str, Tensor]) -> Tensor:
-        """The skeleton's feature keys of ``batch``, flattened and concatenated ``[B, raw_dim]``."""
+    def _values(self, batch: dict[str, Tensor]) -> list[Tensor]:
+        """The skeleton's feature keys of ``batch``, in order; a missing key is named with what the batch has."""
         try:
-            values = [batch[k] for k in self.feature_keys]
+            return [batch[k] for k in self.feature_keys]
         except KeyError as e:
             raise KeyError(
                 f"restruct needs the observation {e.args[0]!r} (its skeleton's features are {self.feature_keys}); "
                 f"the batch has {sorted(batch)}"
             ) from None
+
+    @staticmethod
+    def _flat(values: list[Tensor]) -> Tensor:
+        """``values`` flattened per row and concatenated ``[B, raw_dim]``."""
         parts = [v.reshape(v.shape[0], -1) for v in values]
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
 
     def features(self, batch: dict[str, Tensor]) -> Tensor:
         """The alphabet-normalised feature ``z`` ``[B, D]`` from the raw observations of ``batch`` (what the
         tracker reads; the controller reads ``control_features``)."""
-        try:
-            values = [batch[k] for k in self.feature_keys]
-        except KeyError as e:
-            raise KeyError(
-                f"restruct needs the observation {e.args[0]!r} (its skeleton's features are {self.feature_keys}); "
-                f"the batch has {sorted(batch)}"
-            ) from None
+        values = self._values(batch)
         if getattr(self.feature_transform, "reads_images", False):  # an image skeleton: its camera, unflattened
             x = self.feature_transform(*values)  # (and the joined observation.state, extraction.image.with_state)
         else:
-            x = self._raw(batch)
+            x = self._flat(values)
             if self.feature_transform is not None:
                 x = self.feature_transform(x)
         return (x.to(self.feature_mean.dtype) - self.feature_mean) / self.feature_std

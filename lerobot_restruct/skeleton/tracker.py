@@ -45,10 +45,10 @@ class PMMTracker:
         self.ref_feats: list[np.ndarray | None] = []
         self.ref_edge: list[np.ndarray | None] = []
         self.ref_next: list[np.ndarray | None] = []
-        # Per state: each reference row's base-cluster index and controller row (NaN: none), where splits are read
-        # in the controller's features; None where no allowed cluster is split.
-        self.ref_base: list[np.ndarray | None] = []
-        self.ref_controls: list[np.ndarray | None] = []
+        # Per state, where splits are read in the controller's features (None where no allowed cluster is split):
+        # each reference row's split group (-1: its cluster is not split), and per group the rows that have a
+        # controller row, with those rows.
+        self.ref_splits: list[tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]] | None] = []
         controls = _stored_controls(skeleton)
         for s in self.states:
             allowed = pmm.symbols_from(s)
@@ -56,8 +56,7 @@ class PMMTracker:
                 self.ref_feats.append(None)
                 self.ref_edge.append(None)
                 self.ref_next.append(None)
-                self.ref_base.append(None)
-                self.ref_controls.append(None)
+                self.ref_splits.append(None)
                 continue
             try:
                 ref, sym_idx = alphabet.reference(frozenset(allowed))
@@ -68,14 +67,7 @@ class PMMTracker:
             self.ref_feats.append(ref)
             self.ref_edge.append(np.asarray([edge_id[(s, a, target_of[a])] for a in syms], dtype=np.int64))
             self.ref_next.append(np.asarray([self.state_index[target_of[a]] for a in syms], dtype=np.int64))
-            base, ctl = None, None
-            roots = [alphabet.base_symbol(a) for a in syms]
-            if controls is not None and len(set(roots)) < len(set(syms)):  # some allowed cluster is split
-                root_id = {r: i for i, r in enumerate(dict.fromkeys(roots))}
-                base = np.asarray([root_id[r] for r in roots], dtype=np.int64)
-                ctl = _reference_controls(alphabet, ref, allowed, controls)
-            self.ref_base.append(base)
-            self.ref_controls.append(ctl)
+            self.ref_splits.append(None if controls is None else _split_groups(alphabet, syms, ref, allowed, controls))
         if self.ref_feats[self.initial] is None:
             raise SkeletonError(f"the initial state {pmm.initial!r} has no outgoing edge, so the policy cannot act")
 
@@ -96,11 +88,11 @@ class PMMTracker:
         # the one the policy was trained with.
         d = ref - z
         i = int(np.einsum("ij,ij->i", d, d).argmin())
-        base, ctl = self.ref_base[state], self.ref_controls[state]
-        if zc is not None and base is not None and ctl is not None:
-            rows = np.flatnonzero((base == base[i]) & ~np.isnan(ctl[:, 0]))
+        splits = self.ref_splits[state]
+        if zc is not None and splits is not None and splits[0][i] >= 0:
+            rows, ctl = splits[1][int(splits[0][i])]
             if len(rows) > 1:
-                dc = ctl[rows] - zc
+                dc = ctl - zc
                 i = int(rows[int(np.einsum("ij,ij->i", dc, dc).argmin())])
         return int(self.ref_edge[state][i]), int(self.ref_next[state][i])  # type: ignore[index]
 
@@ -136,20 +128,34 @@ def _stored_controls(skeleton: Skeleton) -> dict[tuple[int, int], list[float]] |
     return out or None
 
 
-def _reference_controls(
-    alphabet: Alphabet, ref: np.ndarray, allowed: Collection[str], controls: dict[tuple[int, int], list[float]]
-) -> np.ndarray | None:
-    """The controller row of each row of the reference set ``ref`` of ``allowed`` (NaN where its frame is in no
-    representative trajectory); ``None`` when the set is the symbols' centroids (no stored row)."""
+def _split_groups(
+    alphabet: Alphabet,
+    syms: list[str],
+    ref: np.ndarray,
+    allowed: Collection[str],
+    controls: dict[tuple[int, int], list[float]],
+) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]] | None:
+    """For one state's reference set (rows ``ref`` of symbols ``syms``): each row's split group (-1: its base
+    cluster is not split among ``allowed``) and per group ``(rows, controller rows)`` of the rows whose frame is in
+    a representative trajectory; ``None`` where no allowed cluster is split or the set is the symbols' centroids."""
     frames = alphabet.feature_frames
-    assert frames is not None
-    rows = [i for i, sym in enumerate(alphabet.feature_symbols) if sym in allowed]
-    if len(rows) != len(ref):
+    stored = [i for i, sym in enumerate(alphabet.feature_symbols) if sym in allowed]  # Alphabet.reference's rows
+    if frames is None or len(stored) != len(ref):
         return None
-    width = len(next(iter(controls.values())))
-    out = np.full((len(rows), width), np.nan, dtype=np.float32)
-    for k, i in enumerate(rows):
-        row = controls.get((int(frames[i][0]), int(frames[i][1])))
-        if row is not None:
-            out[k] = row
-    return out
+    by_root: dict[str, set[str]] = {}
+    for a in syms:
+        by_root.setdefault(alphabet.base_symbol(a), set()).add(a)
+    split = [r for r, subs in by_root.items() if len(subs) > 1]
+    if not split:
+        return None
+    group_of = np.full(len(syms), -1, dtype=np.int64)
+    groups: list[tuple[np.ndarray, np.ndarray]] = []
+    for g, root in enumerate(split):
+        rows = [k for k, a in enumerate(syms) if alphabet.base_symbol(a) == root]
+        group_of[rows] = g
+        found = [(k, controls.get((int(frames[stored[k]][0]), int(frames[stored[k]][1])))) for k in rows]
+        found = [(k, row) for k, row in found if row is not None]
+        width = len(found[0][1]) if found else 0
+        rows_kept = np.asarray([k for k, _ in found], dtype=np.int64)
+        groups.append((rows_kept, np.asarray([row for _, row in found], dtype=np.float32).reshape(len(found), width)))
+    return group_of, groups

@@ -287,24 +287,30 @@ def test_extract_with_relative_and_learned_features_records_how_to_recompute_the
         extract(eps, _fast("relative"), progress=False, feature_map=bad)
 
 
-@pytest.mark.parametrize("kind", ["relative", "learned"])
-def test_policy_recomputes_the_skeletons_features_from_raw_observations(extracted, kind):
-    import torch
+def _small_policy(sk: Any) -> Any:
+    """A small restruct policy (eval mode) on ``sk``, over the synthetic episodes' 4-dim state and 2-dim action."""
     from lerobot.configs import FeatureType, PolicyFeature
 
     from lerobot_restruct.configuration_restruct import RestructConfig
     from lerobot_restruct.modeling_restruct import RestructPolicy
 
-    eps, out = extracted
-    result = out[kind]
-    sk = result.skeleton
     config = RestructConfig(
         skeleton=sk.to_json(), device="cpu",
         input_features={"observation.state": PolicyFeature(FeatureType.STATE, (4,))},
         output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))},
         encoder_hidden_dims=[16], embed_dim=8, residual_hidden_dims=[16], attention_dim=8,
     )
-    policy = RestructPolicy(config).eval()
+    return RestructPolicy(config).eval()
+
+
+@pytest.mark.parametrize("kind", ["relative", "learned"])
+def test_policy_recomputes_the_skeletons_features_from_raw_observations(extracted, kind):
+    import torch
+
+    eps, out = extracted
+    result = out[kind]
+    sk = result.skeleton
+    policy = _small_policy(sk)
     x = eps[0].observations[:10]
     z = policy.controller.features({"observation.state": torch.from_numpy(x)}).detach().numpy()
     np.testing.assert_allclose(z, result.fit.z[:10], atol=1e-4)  # what extraction clustered
@@ -422,26 +428,17 @@ def test_named_feature_maps_of_a_dataset(tmp_path):
 @pytest.mark.parametrize("features", ["state", "alphabet+relative"])
 def test_policy_tracks_on_the_alphabet_and_controls_on_its_own_features(controlled, features):
     import torch
-    from lerobot.configs import FeatureType, PolicyFeature
-
-    from lerobot_restruct.configuration_restruct import RestructConfig
-    from lerobot_restruct.modeling_restruct import RestructPolicy
 
     eps, out = controlled
     result = out[features]
     sk = result.skeleton
-    config = RestructConfig(
-        skeleton=sk.to_json(), device="cpu",
-        input_features={"observation.state": PolicyFeature(FeatureType.STATE, (4,))},
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))},
-        encoder_hidden_dims=[16], embed_dim=8, residual_hidden_dims=[16], attention_dim=8,
-    )
-    policy = RestructPolicy(config).eval()
+    policy = _small_policy(sk)
     traj = sk.trajectories[0]
-    ep = next(e for e in eps if e.episode_index == traj.episode)
-    batch = {"observation.state": torch.from_numpy(ep.observations[:10])}
+    k = next(i for i, e in enumerate(eps) if e.episode_index == traj.episode)
+    start = sum(len(e) for e in eps[:k])  # the episode's first row in extraction's per-frame arrays
+    batch = {"observation.state": torch.from_numpy(eps[k].observations[:10])}
     z = policy.controller.features(batch).numpy()
-    np.testing.assert_allclose(z, result.fit.z[:10], atol=1e-4)  # the tracker reads the alphabet's features
+    np.testing.assert_allclose(z, result.fit.z[start : start + 10], atol=1e-4)  # the tracker reads the alphabet's
     zc = policy.controller.control_features(batch, torch.from_numpy(z)).numpy()
     np.testing.assert_allclose(zc, traj.controls[:10], atol=1e-4)  # the controller its own
     assert policy.controller.list_features.shape[-1] == sk.controller_dim

@@ -70,5 +70,5 @@ def test_a_split_the_alphabet_cannot_see_is_read_in_the_controllers_features() -
 def test_without_controller_features_the_split_stays_the_alphabets() -> None:
     tracker = PMMTracker(_split_skeleton(with_controller=False))
     z = np.zeros(2, np.float32)
-    assert tracker.ref_base[tracker.initial] is None  # nothing to read a split with
+    assert tracker.ref_splits[tracker.initial] is None  # nothing to read a split with
     assert tracker.step(tracker.initial, z, np.asarray([-0.8, 0.0], np.float32))[1] == tracker.state_index["red"]

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from ..alphabet import centroids_of
 from ..dataset import DEFAULT_STATE_KEYS
 from ..episodes import EpisodeArrays
 from ..phase import phase_quotient
@@ -280,20 +281,12 @@ def _state_features(
     raw = np.concatenate([ep.observations for ep in episodes])
     meta: dict[str, Any] = {}
     if config.reads_feature_map():
-        if feature_map is None:
-            raise SkeletonError(
-                f"extraction.feature_type={config.feature_type!r} with relative features needs a relative-feature "
-                "map over the observations; pass feature_map= (extract_from_dataset reads the dataset's "
-                "meta/restruct_features.json)"
-            )
-        feature_map = feature_map.validate()
-        if raw.shape[1] != feature_map.raw_dim:
-            raise SkeletonError(
-                f"the relative-feature map reads {feature_map.raw_dim} values ({list(feature_map.keys)}), but the "
-                f"episodes' observations have {raw.shape[1]}"
-            )
-        raw = feature_map.apply(raw)
-        meta["feature_map"] = feature_map.to_dict()
+        raw, meta["feature_map"] = _apply_map(
+            raw, feature_map, "the relative-feature map",
+            f"extraction.feature_type={config.feature_type!r} with relative features needs a relative-feature map "
+            "over the observations; pass feature_map= (extract_from_dataset reads the dataset's map "
+            "extraction.feature_map)",
+        )
     if config.feature_type == "learned":
         from .learned_encoder import train_state_encoder  # lazy: torch
 
@@ -319,19 +312,13 @@ def controller_features(
     raw = np.concatenate([ep.observations for ep in episodes]).astype(np.float64)
     meta: dict[str, Any] = {"features": config.controller_features}
     if config.reads_controller_map():
-        if controller_map is None:
-            raise SkeletonError(
-                "extraction.controller_features='relative' needs a relative-feature map over the observations; pass "
-                "controller_map= (extract_from_dataset reads the dataset's map extraction.controller_feature_map)"
-            )
-        controller_map = controller_map.validate()
-        if raw.shape[1] != controller_map.raw_dim:
-            raise SkeletonError(
-                f"the controller's relative-feature map reads {controller_map.raw_dim} values "
-                f"({list(controller_map.keys)}), but the episodes' observations have {raw.shape[1]}"
-            )
-        raw = controller_map.apply(raw).astype(np.float64)
-        meta["feature_map"] = controller_map.to_dict()
+        raw, meta["feature_map"] = _apply_map(
+            raw, controller_map, "the controller's relative-feature map",
+            f"extraction.controller_features={config.controller_features!r} needs a relative-feature map over the "
+            "observations; pass controller_map= (extract_from_dataset reads the dataset's map "
+            "extraction.controller_feature_map)",
+        )
+        raw = raw.astype(np.float64)
     if config.controller_features == "alphabet+relative":
         raw = np.concatenate([np.asarray(alphabet_raw, dtype=np.float64), raw], axis=1)
         meta["with_alphabet"] = True
@@ -339,13 +326,26 @@ def controller_features(
     std = np.maximum(raw.std(0), config.std_floor)
     z = ((raw - mean) / std).astype(np.float32)
     names = fit.alphabet.symbols
-    rows = np.asarray(fit.symbols)
     meta["mean"] = mean.astype(float).tolist()
     meta["std"] = std.astype(float).tolist()
-    meta["centroids"] = {
-        s: z[rows == i].mean(0).astype(float).tolist() for i, s in enumerate(names) if (rows == i).any()
-    }
+    meta["centroids"] = centroids_of(z, [names[int(i)] for i in fit.symbols], names)
     return z, meta
+
+
+def _apply_map(
+    raw: np.ndarray, fmap: RelativeFeatureMap | None, what: str, missing: str
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """``fmap`` applied to the observation rows ``raw``, and its JSON form for ``skeleton.meta``; ``missing`` is the
+    error when there is no map, ``what`` names it when it reads another width than the observations'."""
+    if fmap is None:
+        raise SkeletonError(missing)
+    fmap = fmap.validate()
+    if raw.shape[1] != fmap.raw_dim:
+        raise SkeletonError(
+            f"{what} reads {fmap.raw_dim} values ({list(fmap.keys)}), but the episodes' observations have "
+            f"{raw.shape[1]}"
+        )
+    return fmap.apply(raw), fmap.to_dict()
 
 
 def _reachable(counts: dict[tuple[int, int, int], int]) -> list[int]:
