@@ -147,20 +147,22 @@ def _relabel(traj: Trajectory, dfa_path: list[int], t0: int = 0, t1: int | None 
 
 
 def _kept_steps(
-    trajs: list[Trajectory], rows: list[StepRows]
+    trajs: list[Trajectory], rows: list[StepRows], bridges: list[list[tuple[str, ...]]] | None = None
 ) -> tuple[dict[tuple[str, str, str], list[ActionItem]], list[Trajectory]]:
     """The action lists and the stored segments of a compositional replay (state join and phase join).
 
     ``rows[i][t]`` maps each DFA state from which step ``t`` of ``trajs[i]`` is kept to the step's product
     edge there. A kept step's action item goes into the list of each of its product edges (named by product
     states); the segments are the maximal runs of kept steps, relabelled with product states and cut where
-    two runs meet in one product state. ``trajs`` are the caller's own copies: items and segments share
-    their rows.
+    two runs meet in one product state. ``bridges[i][t]`` (``carried.bridges``): symbols whose edge out of the
+    same product state also gets the step's item, where that edge is kept. ``trajs`` are the caller's own
+    copies: items and segments share their rows.
     """
     actions: dict[tuple[str, str, str], list[ActionItem]] = {}
     names: dict[ProductKey, tuple[str, str, str]] = {}  # a step is often kept from several DFA states
     segments: list[Trajectory] = []
-    for traj, traj_rows in zip(trajs, rows, strict=True):
+    bridged: list[tuple[str, str, ActionItem]] = []
+    for i, (traj, traj_rows) in enumerate(zip(trajs, rows, strict=True)):
         feats = traj.item_features
         for t, row in enumerate(traj_rows):
             if not row:
@@ -171,7 +173,15 @@ def _kept_steps(
                 if name is None:
                     name = names[key] = (product_state_name(*key[0]), key[1], product_state_name(*key[2]))
                 actions.setdefault(name, []).append(item)
+                if bridges is not None:
+                    bridged += [(name[0], a, item) for a in bridges[i][t]]
         segments += _segments(traj, traj_rows)
+    if bridged:
+        edge_of = {(src, sym): (src, sym, dst) for src, sym, dst in actions}
+        for src, sym, item in bridged:
+            name = edge_of.get((src, sym))
+            if name is not None:
+                actions[name].append(item)
     return actions, segments
 
 

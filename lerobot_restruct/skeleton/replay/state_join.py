@@ -19,6 +19,7 @@ import numpy as np
 from ...logic.dfa import DFA
 from ..copies import own_copy
 from ..errors import SteeringError
+from ..pmm import Trajectory
 from ..skeleton import Skeleton
 from .assembly import (
     ProductEdge,
@@ -30,6 +31,7 @@ from .assembly import (
     _kept_steps,
     _no_success_message,
 )
+from .carried import bridges, carried_copies, contexts, interchangeable, progressing
 
 # Two demonstrated segments join only where the observations at the junction are within this distance
 # (Euclidean, alphabet-normalised features) and the gripper state matches. How 1.5 was picked: BENCHMARKS.md,
@@ -63,18 +65,25 @@ def _state_join(
     on one from; every other edge of the product is pruned.
     """
     base = skeleton.pmm
-    trajs = skeleton.trajectories
+    real = skeleton.trajectories
+    # Carried copies (carried.py): a demonstrated run replayed under the label the robot carries in. Part of the
+    # junction check, so an infinite threshold (the plain join) has none.
+    partners = {} if math.isinf(junction_threshold) else interchangeable(skeleton.alphabet, real)
+    carried = carried_copies(real, partners)
+    trajs = list(real) + carried
     keys = {e.key for e in base.edges}
     usable = [[(tr.states[t], sym, tr.states[t + 1]) in keys for t, sym in enumerate(tr.symbols)] for tr in trajs]
     ends = None if base.accepting is None else set(base.accepting)
-    args = (skeleton, [tr.states for tr in trajs], usable, [tr.states[0] == base.initial for tr in trajs],
+    starts = [tr.states[0] == base.initial for tr in real] + [False] * len(carried)  # a copy starts mid-way
+    args = (skeleton, [tr.states for tr in trajs], usable, starts,
             [ends is None or tr.states[-1] in ends for tr in trajs], dfa, letter, live)
-    plan = junction_plan(*args, junction_threshold)
+    ctx = contexts(trajs, partners) if partners else None
+    plan = junction_plan(*args, junction_threshold, trajectories=trajs, contexts=ctx)
     if not any(any(row) for row in plan.valid):
         raise SteeringError(
-            _no_success_message(dfa, rejected, len(trajs), "compositional", junction_threshold), rejected
+            _no_success_message(dfa, rejected, len(real), "compositional", junction_threshold), rejected
         )
-    copies = [own_copy(tr) for tr in trajs]
+    copies = [own_copy(tr) for tr in real] + carried
     trans = dfa.transitions
 
     def step_rows(valid: list[list[set[int]]]) -> list[StepRows]:
@@ -87,12 +96,19 @@ def _state_join(
 
     rows = step_rows(plan.valid)
     if not math.isinf(junction_threshold):  # at inf the checked plan is the plain one
-        rows, plan.fallback_edges = with_fallback(rows, step_rows(junction_plan(*args, math.inf).valid))
-    actions, segments = _kept_steps(copies, rows)
+        plain = junction_plan(*args, math.inf, trajectories=trajs, contexts=ctx)
+        rows, plan.fallback_edges = with_fallback(rows, step_rows(plain.valid))
+    rows, narrowed = progressing(copies, rows, dfa, letter)
+    actions, segments = _kept_steps(copies, rows, bridges(skeleton.alphabet, copies, partners) if partners else None)
     order, edges = graph
     accepted = sorted({seg.episode for seg in segments})
+    used = sum(1 for tr_rows in rows[len(real):] if any(tr_rows))
+    record = plan.record()
+    record["carried_labels"] = {"partners": {b: list(a) for b, a in sorted(partners.items())}, "copies": len(carried),
+                         "copies_used": used}
+    record["progress"] = {"narrowed_edges": narrowed}
     return _assemble(skeleton, base, dfa, order, edges, actions, segments, accepted, rejected,
-                     "compositional", "segments", (len(order), len(edges)), join="state", extra=plan.record())
+                     "compositional", "segments", (len(order), len(edges)), join="state", extra=record)
 
 
 # -- junctions: where two demonstrated segments may be joined --------------------------------
@@ -173,6 +189,8 @@ def junction_plan(
     letter: dict[str, int],
     live: frozenset[int],
     threshold: float,
+    trajectories: list[Trajectory] | None = None,
+    contexts: list[list[str | None]] | None = None,
 ) -> JunctionPlan:
     """Which steps lie on a stitched plan whose junctions are physically valid (DESIGN.md).
 
@@ -187,7 +205,12 @@ def junction_plan(
     It ends at the end of a trajectory that may end there (``ends``) in an accepting DFA state. A step is
     valid from DFA state ``s`` if some plan takes it from ``s``: reachable forwards, and its successor
     position can still reach acceptance. ``threshold = inf`` joins at every shared key (the plain join).
+
+    ``trajectories`` (default: the skeleton's) are the trajectories ``keys`` and the other per-trajectory
+    arguments describe, carried copies included (``carried.py``); ``contexts`` gives each position's carried
+    label, and only positions of one context join (``None``: every position is of one).
     """
+    trajs = skeleton.trajectories if trajectories is None else trajectories
     n_traj = len(keys)
     lengths = [len(u) for u in usable]
     offset = [0] * (n_traj + 1)
@@ -198,7 +221,7 @@ def junction_plan(
     trans = dfa.transitions
     syms: list[int] = []
     ok: list[bool] = []
-    for i, tr in enumerate(skeleton.trajectories):
+    for i, tr in enumerate(trajs):
         syms += [letter[a] for a in tr.symbols] + [-1]
         ok += list(usable[i]) + [False]
     exact = math.isinf(threshold)
@@ -206,7 +229,7 @@ def junction_plan(
     obs: np.ndarray | None = None
     if not exact or grip:
         rows = []
-        for tr, n in zip(skeleton.trajectories, lengths, strict=True):
+        for tr, n in zip(trajs, lengths, strict=True):
             f = tr.features
             if f is None or len(f) != n or n == 0:
                 rows.append(np.full((n + 1, skeleton.alphabet.dim), np.nan))  # no observation: joins nowhere
@@ -214,18 +237,20 @@ def junction_plan(
             a = np.asarray(f, dtype=np.float64)
             rows.append(np.vstack([a, a[-1:]]))
         obs = np.vstack(rows) if rows else np.zeros((0, skeleton.alphabet.dim))
-    # Join groups: same key and the same gripper state (each gripper dim above or below the midpoint of its range).
+    # Join groups: same key, the same gripper state (each gripper dim above or below the midpoint of its range) and
+    # the same carried label.
     bits: list[tuple[bool, ...]] = [()] * n_pos
     if grip and obs is not None and n_pos:
         g = obs[:, grip]
         mid = (np.nanmin(g, axis=0) + np.nanmax(g, axis=0)) / 2
         bits = [tuple(bool(x) for x in row) for row in (g > mid)]
-    group_of: dict[tuple[str, tuple[bool, ...]], int] = {}
+    group_of: dict[tuple[str, tuple[bool, ...], str | None], int] = {}
     group = [0] * n_pos
     for i in range(n_traj):
         for t in range(lengths[i] + 1):
             p = offset[i] + t
-            group[p] = group_of.setdefault((keys[i][t], bits[p]), len(group_of))
+            ctx = None if contexts is None else contexts[i][t]
+            group[p] = group_of.setdefault((keys[i][t], bits[p], ctx), len(group_of))
     # A position without an observation (a trajectory stored without features) joins nowhere.
     seen = [True] * n_pos if obs is None else (~np.isnan(obs).any(axis=1)).tolist()
     members: list[list[int]] = [[] for _ in group_of]
