@@ -37,6 +37,7 @@ class EpisodeRecord:
     satisfied: bool
     length: int
     skills_in_order: int | None = None
+    final_labels: list[str] = field(default_factory=list)  # the task labels after the last step (where each can is)
 
 
 @dataclass
@@ -367,7 +368,8 @@ def rollout(
                     from lerobot_restruct.envs.preferences import skill_chain_progress
 
                     k = skill_chain_progress(order, traces[j])
-                records.append(EpisodeRecord(seed, ep, success[j], ok, length[j], k))
+                records.append(EpisodeRecord(seed, ep, success[j], ok, length[j], k,
+                                             sorted(traces[j][-1]) if traces[j] else []))
             bar.update(len(chunk))
     return records
 

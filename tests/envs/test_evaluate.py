@@ -40,6 +40,8 @@ def test_on_step_sees_every_step_of_every_episode() -> None:
         assert not r.success
         assert len(seen[i]) == r.length == task.max_episode_steps
         assert seen[i][-1].shape == (4,)
+        # The labels after the last step (where a task's objects ended up), from the task's own vocabulary.
+        assert r.final_labels == sorted(set(r.final_labels)) and set(r.final_labels) <= set(task.labels)
     # different seeds and episodes start from different scenes (the puck's start differs)
     assert len({tuple(np.round(s[0][:2], 4)) for s in seen.values()}) == 6
     assert policy.resets == 3  # one reset per chunk of batch_size envs
@@ -70,3 +72,20 @@ def test_a_stochastic_policy_repeats_its_evaluation_and_leaves_the_rng_alone() -
     for i in runs[0]:
         np.testing.assert_array_equal(runs[0][i], runs[1][i])
     assert not np.allclose(runs[0][0][-1], runs[0][1][-1])  # random actions: the two episodes differ
+
+
+class _OpenHand(_Hold):
+    """Never moves, the gripper commanded open (can_sorting's last action dimension)."""
+
+    def select_action(self, batch: dict) -> torch.Tensor:
+        action = torch.zeros(batch["observation.state"].shape[0], self.action_dim)
+        action[:, -1] = -1.0
+        return action
+
+
+def test_each_record_keeps_the_labels_after_its_last_step() -> None:
+    # can_sorting from a policy that never moves: the gripper stays open and no can reaches a bowl.
+    records = rollout(_OpenHand(action_dim=4), lambda b: b, lambda a: a, "can_sorting", seeds=[0], episodes_per_seed=1,
+                      batch_size=1, progress=False)
+    assert "gripper_open" in records[0].final_labels
+    assert not [x for x in records[0].final_labels if "_in_" in x or x.startswith("holding")]
