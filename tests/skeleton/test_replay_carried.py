@@ -94,11 +94,16 @@ def test_carried_copies_read_a_run_under_its_partner_and_share_no_rows() -> None
     assert ctx[1] == ["c_1", "c_1", "c_1", "c_1", None]
 
 
-def test_bridges_join_the_sub_clusters_a_run_passes_through() -> None:
+def test_bridges_join_the_steps_either_side_of_a_boundary_that_look_alike() -> None:
     sk = _skeleton([_traj(0, RED), _traj(1, BLUE)])
-    got = bridges(sk.alphabet, sk.trajectories, {"c_1": ["c_2"], "c_2": ["c_1"]})
-    assert got[0] == [(), (), ("c_1",), ("c_1",), ("k",), ("k",), ("k",), ()]
-    assert got[1] == [(), (), ("c_2",), ("c_2",), ("k",), ("k",), ("k",), ()]
+    partners = {"c_1": ["c_2"], "c_2": ["c_1"]}
+    # The boundary k -> c_1 is at step 4 (feature [4, 0]); within 1.5 of it: the last closing step (3) and the
+    # first two of the hold (4, 5). Further steps keep their own lists.
+    got = bridges(sk.alphabet, sk.trajectories, partners, 1.5)
+    assert got[0] == [(), (), (), ("c_1",), ("k",), ("k",), (), ()]
+    assert got[1] == [(), (), (), ("c_2",), ("k",), ("k",), (), ()]
+    wide = bridges(sk.alphabet, sk.trajectories, partners, math.inf)
+    assert wide[0] == [(), (), ("c_1",), ("c_1",), ("k",), ("k",), ("k",), ()]
 
 
 def test_dfa_rank_counts_letters_to_acceptance() -> None:

@@ -25,6 +25,7 @@ letters from it, ``dfa_rank``), wherever the edge has any.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from typing import Any
 
@@ -112,34 +113,38 @@ def contexts(trajectories: list[Trajectory], partners: dict[str, list[str]]) -> 
 
 
 def bridges(
-    alphabet: Alphabet, trajectories: list[Trajectory], partners: dict[str, list[str]]
+    alphabet: Alphabet, trajectories: list[Trajectory], partners: dict[str, list[str]], threshold: float
 ) -> list[list[tuple[str, ...]]]:
-    """Per trajectory and step, the other sub-clusters of the step's base cluster that its run of the base cluster
-    also passes through, interchangeable ones (``partners``) left out.
+    """Per trajectory and step, the other sub-clusters of its base cluster whose lists also get the step.
 
-    Demonstrations pass between such sub-clusters by the robot's own motion (closing on the red can, then holding
-    it), and the frames either side of the boundary look alike: a robot that has closed on the can and waits may
-    be read on either side. Each side's list then also holds the other side's steps of the same runs, so that the
-    list read while waiting has the lift in it (the close-and-wait stall of BENCHMARKS.md otherwise).
+    Where a run of a base cluster passes from one sub-cluster to another by the robot's own motion (closing on
+    the red can, then holding it; interchangeable ones, ``partners``, never do), the frames either side of the
+    boundary look alike, and a robot that has closed on the can and waits may be read on either side. So the
+    steps either side of each such boundary whose observation is within ``threshold`` of the boundary's (the
+    distance at which a junction is physically valid, in the alphabet's normalised features; contiguous from
+    the boundary) also go into the other side's list: the list read while waiting then has the lift in it (the
+    close-and-wait stall of BENCHMARKS.md otherwise), and a carry's list stays a carry's.
     """
     out: list[list[tuple[str, ...]]] = []
     for tr in trajectories:
         syms = tr.symbols
-        row: list[tuple[str, ...]] = [()] * len(syms)
-        t = 0
-        while t < len(syms):
-            root = alphabet.base_symbol(syms[t])
-            t1 = t
-            while t1 < len(syms) and alphabet.base_symbol(syms[t1]) == root:
-                t1 += 1
-            subs = set(syms[t:t1])
-            if len(subs) > 1:
-                for k in range(t, t1):
-                    own = syms[k]
-                    row[k] = tuple(sorted(a for a in subs if a != own and a not in partners.get(own, ())))
-            t = t1
-        out.append(row)
+        extra: list[set[str]] = [set() for _ in syms]
+        feats = None if tr.features is None or len(tr.features) != len(syms) else tr.features
+        for t in range(1, len(syms)):
+            a, b = syms[t - 1], syms[t]
+            if a == b or alphabet.base_symbol(a) != alphabet.base_symbol(b) or b in partners.get(a, ()):
+                continue
+            for side, other, steps in ((b, a, range(t - 1, -1, -1)), (a, b, range(t, len(syms)))):
+                for k in steps:
+                    if syms[k] != other or (feats is not None and _distance(feats[k], feats[t]) > threshold):
+                        break
+                    extra[k].add(side)
+        out.append([tuple(sorted(x)) for x in extra])
     return out
+
+
+def _distance(x: list[float], y: list[float]) -> float:
+    return math.sqrt(sum((p - q) ** 2 for p, q in zip(x, y, strict=True)))
 
 
 def dfa_rank(dfa: DFA) -> list[float]:

@@ -99,7 +99,8 @@ def _state_join(
         plain = junction_plan(*args, math.inf, trajectories=trajs, contexts=ctx)
         rows, plan.fallback_edges = with_fallback(rows, step_rows(plain.valid))
     rows, narrowed = progressing(copies, rows, dfa, letter)
-    actions, segments = _kept_steps(copies, rows, bridges(skeleton.alphabet, copies, partners) if partners else None)
+    bridged = bridges(skeleton.alphabet, copies, partners, junction_threshold) if partners else None
+    actions, segments = _kept_steps(copies, rows, bridged)
     order, edges = graph
     accepted = sorted({seg.episode for seg in segments})
     used = sum(1 for tr_rows in rows[len(real):] if any(tr_rows))
