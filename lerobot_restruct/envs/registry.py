@@ -261,6 +261,14 @@ def _relative_terms(task: str, spec: TaskSpec, variant: str) -> list[Any]:
             # does not (the controller, which reads only these features, cannot tell which can it holds).
             return [keep("tcp", tcp), nearest("tcp_to_nearest_can", tcp, [xyz(k) for k in cans.values()]),
                     keep("opening", opening)]
+        if variant == "goal":
+            # For the controller of a mapping no demonstration shows: where the gripper (so the held can) is from
+            # every bowl, not each can from its own bowl, so that carrying the red can to the blue bowl looks like
+            # the demonstrated carries to the blue bowl on the way there (BENCHMARKS.md, "can_sorting: carried
+            # labels"); where each can is from the gripper, for the approach.
+            return [*(diff(f"tcp_to_{c}_can", tcp, xyz(k)) for c, k in cans.items()),
+                    *(diff(f"tcp_to_{b}_bowl", [0, 1], offset=mod.BOWL_XY[b].tolist()) for b in mod.COLORS),
+                    *common]
         return [*(diff(f"tcp_to_{c}_can", tcp, xyz(k)) for c, k in cans.items()),
                 *(diff(f"{c}_can_to_{c}_bowl", xy(k), offset=mod.BOWL_XY[c].tolist()) for c, k in cans.items()),
                 *common]
@@ -277,7 +285,7 @@ RELATIVE_FEATURE_TASKS = ("stack_cube", "peg_insert", "seq_push", "skill_chain",
 
 
 # Maps other than a task's default, by task (``relative_feature_map(task, variant)``).
-RELATIVE_FEATURE_VARIANTS: dict[str, tuple[str, ...]] = {"can_sorting": ("factored",)}
+RELATIVE_FEATURE_VARIANTS: dict[str, tuple[str, ...]] = {"can_sorting": ("factored", "goal")}
 
 
 def relative_feature_map(task: str, variant: str = "default") -> Any:

@@ -88,10 +88,23 @@ def test_can_sorting_factored_map_says_where_the_nearest_can_is_never_which():
     # the default map names each can, so there the swap changes the features
     d, e = (_features("can_sorting", state, env) for env in (red + green + blue, green + red + blue))
     assert not np.allclose(d["tcp_to_red_can"], e["tcp_to_red_can"])
-    with pytest.raises(ValueError, match="its maps: \\['default', 'factored'\\]"):
+    with pytest.raises(ValueError, match="its maps: \\['default', 'factored', 'goal'\\]"):
         relative_feature_map("can_sorting", "per_can")
     with pytest.raises(ValueError, match="its maps: \\['default'\\]"):
         relative_feature_map("stack_cube", "factored")
+
+
+def test_can_sorting_goal_map_says_where_every_bowl_is_from_the_gripper():
+    # Carrying any can to the blue bowl reads the same tcp_to_blue_bowl on the way: the map names the bowls by
+    # where they are, not by the can that belongs there.
+    state = [0.1, -0.1, 0.12, 0.03, 0.0, 0.0, 0.0]
+    red, green, blue = [0.1, -0.1, 0.08], [0.02, 0.01, 0.04], [-0.12, 0.15, 0.04]
+    f = _features("can_sorting", state, red + green + blue, "goal")
+    np.testing.assert_allclose(f["tcp_to_blue_bowl"], [0.05, -0.05], atol=1e-6)  # bowl - gripper
+    np.testing.assert_allclose(f["tcp_to_red_bowl"], [0.05, 0.1], atol=1e-6)
+    np.testing.assert_allclose(f["tcp_to_red_can"], [0.0, 0.0, -0.04], atol=1e-6)
+    held_blue = _features("can_sorting", state, [-0.12, -0.15, 0.04] + green + [0.1, -0.1, 0.08], "goal")
+    np.testing.assert_allclose(held_blue["tcp_to_blue_bowl"], f["tcp_to_blue_bowl"], atol=1e-6)
 
 
 def test_nearest_term_in_torch_matches_numpy():

@@ -23,8 +23,9 @@ def test_generated_can_sorting_dataset_carries_its_definitions_into_the_skeleton
     from lerobot_restruct.envs.registry import relative_feature_map
     from lerobot_restruct.skeleton.extract.features import feature_map_names, read_feature_map
 
-    assert feature_map_names(root) == ["default", "factored"]
-    assert read_feature_map(root, "factored") == relative_feature_map("can_sorting", "factored")
+    assert feature_map_names(root) == ["default", "factored", "goal"]
+    for name in ("factored", "goal"):
+        assert read_feature_map(root, name) == relative_feature_map("can_sorting", name)
     config = ExtractionConfig(feature_type="state", rnn=RNNConfig(epochs=2, steps_per_epoch=4))
     sk = extract_from_dataset(root, config=config, progress=False)
     assert sk.meta["label_definitions"] == spec.label_definitions
