@@ -141,4 +141,6 @@ def test_the_plain_join_carries_no_label() -> None:
     items = _items(out.skeleton)
     assert items[("q2|s1", "c_2", "q2|s1")] == [(1, 4), (1, 5), (1, 6)]
     assert items[("q2|s1", "c_1", "q2|s1")] == [(0, 4), (0, 5), (0, 6)]
-    assert out.skeleton.meta["steering"][-1]["carried_labels"]["copies"] == 0
+    record = out.skeleton.meta["steering"][-1]
+    # No label carried, so no list is narrowed to its progressing steps either: the lists are the plain join's.
+    assert record["carried_labels"]["copies"] == 0 and record["progress"]["narrowed_edges"] == 0

@@ -98,7 +98,9 @@ def _state_join(
     if not math.isinf(junction_threshold):  # at inf the checked plan is the plain one
         plain = junction_plan(*args, math.inf, trajectories=trajs, contexts=ctx)
         rows, plan.fallback_edges = with_fallback(rows, step_rows(plain.valid))
-    rows, narrowed = progressing(copies, rows, dfa, letter)
+    # Only where a label is carried: there the demonstrated pairing competes with the carried copies in one list
+    # (measured on can_sorting); elsewhere the lists stay as they were measured.
+    rows, narrowed = progressing(copies, rows, dfa, letter) if partners else (rows, 0)
     bridged = bridges(skeleton.alphabet, copies, partners, junction_threshold) if partners else None
     actions, segments = _kept_steps(copies, rows, bridged)
     order, edges = graph
