@@ -116,6 +116,14 @@ class SteerResult:
             lines.append(f"junctions: threshold {threshold}, {junction['joins']} positions reached by a junction; "
                          f"{junction.get('fallback_edges', 0)} edges on no plan with valid junctions keep the plain "
                          "join's steps (the tracker may still read them)")
+        record = r.skeleton.meta.get("steering", [{}])[-1] if r.mode == "compositional" else {}
+        carried = record.get("carried_labels") or {}
+        if carried.get("partners"):
+            pairs = sorted({" <-> ".join(sorted((b, a))) for b, subs in carried["partners"].items() for a in subs})
+            lines.append(f"carried labels: {', '.join(pairs)} (a junction keeps the robot's sub-cluster); "
+                         f"{carried['copies_used']} of {carried['copies']} carried copies on a plan; "
+                         f"{record.get('progress', {}).get('narrowed_edges', 0)} lists narrowed to their "
+                         "progressing steps")
         lines.append(f"pruned edges: {len(r.pruned_edges)}")
         lines += _listed("pruned", r.pruned_edges, max_listed)
         lines.append("timings (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in self.timings.items()))

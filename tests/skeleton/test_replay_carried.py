@@ -144,3 +144,15 @@ def test_the_plain_join_carries_no_label() -> None:
     record = out.skeleton.meta["steering"][-1]
     # No label carried, so no list is narrowed to its progressing steps either: the lists are the plain join's.
     assert record["carried_labels"]["copies"] == 0 and record["progress"]["narrowed_edges"] == 0
+
+
+def test_the_steer_output_says_which_labels_are_carried() -> None:
+    from lerobot_restruct.steering import steer_skeleton
+
+    sk = _skeleton([_traj(0, RED), _traj(1, BLUE)])
+    r = steer_skeleton(sk, "F(c_1 & X(!(a | r) U b))", replay="compositional")
+    assert (
+        "carried labels: c_1 <-> c_2 (a junction keeps the robot's sub-cluster); 1 of 2 carried copies" in r.summary()
+    )
+    plain = steer_skeleton(sk, "F(c_1 & X(!(a | r) U b))", replay="compositional", junction_threshold=math.inf)
+    assert "carried labels" not in plain.summary()

@@ -107,8 +107,8 @@ def _state_join(
     accepted = sorted({seg.episode for seg in segments})
     used = sum(1 for tr_rows in rows[len(real):] if any(tr_rows))
     record = plan.record()
-    record["carried_labels"] = {"partners": {b: list(a) for b, a in sorted(partners.items())}, "copies": len(carried),
-                         "copies_used": used}
+    partners_json = {b: list(a) for b, a in sorted(partners.items())}
+    record["carried_labels"] = {"partners": partners_json, "copies": len(carried), "copies_used": used}
     record["progress"] = {"narrowed_edges": narrowed}
     return _assemble(skeleton, base, dfa, order, edges, actions, segments, accepted, rejected,
                      "compositional", "segments", (len(order), len(edges)), join="state", extra=record)
