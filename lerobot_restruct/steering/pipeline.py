@@ -110,13 +110,13 @@ class SteerResult:
         else:
             lines.append(f"representative trajectories: {len(r.accepted)} accepted, {len(r.rejected)} rejected")
         lines += _listed("rejected", r.rejected, max_listed)
-        junction = r.skeleton.meta.get("steering", [{}])[-1].get("junction") if r.mode == "compositional" else None
+        record = r.skeleton.meta.get("steering", [{}])[-1] if r.mode == "compositional" else {}
+        junction = record.get("junction")
         if junction:
             threshold = "inf" if junction["threshold"] is None else f"{junction['threshold']:g}"
             lines.append(f"junctions: threshold {threshold}, {junction['joins']} positions reached by a junction; "
                          f"{junction.get('fallback_edges', 0)} edges on no plan with valid junctions keep the plain "
                          "join's steps (the tracker may still read them)")
-        record = r.skeleton.meta.get("steering", [{}])[-1] if r.mode == "compositional" else {}
         carried = record.get("carried_labels") or {}
         if carried.get("partners"):
             pairs = sorted({" <-> ".join(sorted((b, a))) for b, subs in carried["partners"].items() for a in subs})

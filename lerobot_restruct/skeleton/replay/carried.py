@@ -136,15 +136,11 @@ def bridges(
                 continue
             for side, other, steps in ((b, a, range(t - 1, -1, -1)), (a, b, range(t, len(syms)))):
                 for k in steps:
-                    if syms[k] != other or (feats is not None and _distance(feats[k], feats[t]) > threshold):
+                    if syms[k] != other or (feats is not None and math.dist(feats[k], feats[t]) > threshold):
                         break
                     extra[k].add(side)
         out.append([tuple(sorted(x)) for x in extra])
     return out
-
-
-def _distance(x: list[float], y: list[float]) -> float:
-    return math.sqrt(sum((p - q) ** 2 for p, q in zip(x, y, strict=True)))
 
 
 def dfa_rank(dfa: DFA) -> list[float]:
