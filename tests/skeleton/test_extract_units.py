@@ -60,14 +60,10 @@ def test_old_flat_settings_load_into_their_groups():
     assert (c.alphabet.noise_frames, c.lstar.deterministic, c.rnn.epochs) == ("nearest", True, 3)
     assert (c.representatives.min_episodes, c.image.pca_dims, c.encoder.input, c.seed) == (7, 0, "relative", 2)
     assert ExtractionConfig.from_dict(c.to_dict()) == c
-    # A checkpoint saved before the groups: its whole flat default set reads back as the defaults of its time
-    # (today's, but for the representatives' floor, 10 then, 50 since the thirty-fourth stop: a saved
-    # checkpoint keeps the settings it was extracted with).
+    # A checkpoint saved before the groups: its whole flat default set reads back as today's defaults.
     saved = json.loads((Path(__file__).parents[1] / "fixtures" / "restruct_checkpoint_v0" / "config.json").read_text())
     assert set(FLAT_KEYS) <= set(saved["extraction"])
-    assert saved["extraction"]["representative_min"] == 10
-    then = ExtractionConfig(representatives=RepresentativesConfig(min_episodes=10))
-    assert ExtractionConfig.from_dict(saved["extraction"]) == then != ExtractionConfig()
+    assert ExtractionConfig.from_dict(saved["extraction"]) == ExtractionConfig()
     # Flat and grouped keys mix (a ready config's groups, then a flat override).
     assert nest_flat_keys({"lstar": {"states": "phase"}, "deterministic": True}) == {
         "lstar": {"states": "phase", "deterministic": True}}

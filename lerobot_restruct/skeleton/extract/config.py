@@ -143,17 +143,11 @@ class LStarConfig:
 
 @dataclass
 class RepresentativesConfig:
-    """The representative trajectories (paper: 1/50 to 1/10 of the demonstrations).
+    """The representative trajectories (paper: 1/50 to 1/10 of the demonstrations)."""
 
-    Keep ``max(min_episodes, ceil(fraction * N))`` of the N episodes (all if fewer), drawn with the seed. The
-    floor is 50, not the paper's tenth: a preference keeps only the representatives it accepts, and with 10 of
-    them a steered branch held one to four demonstrations' actions, too few for the attention to find the
-    scene's (two-moded MetaWorld button-press SRP 35 / 20 with 10 of 40, 100 / 100 with all 40; avoid_strip and
-    skill_chain the same; BENCHMARKS.md, "Steering in LeRobot's MetaWorld: every demonstration a representative").
-    """
-
+    # Keep max(min_episodes, ceil(fraction * N)) of the N episodes (all if fewer), drawn with the seed.
     fraction: float = 0.1  # in (0, 1]
-    min_episodes: int = 50  # >= 1; datasets of up to this many demonstrations keep them all
+    min_episodes: int = 10
     prune_unrepresented: bool = True  # drop edges no representative traverses (they would have empty action lists)
 
     def validate(self) -> None:
